@@ -1,0 +1,1 @@
+"""Closures of the thesis (drag, packing, kinetic theory, k–ε, scales), written once for NumPy and UFL."""
