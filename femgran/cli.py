@@ -1,0 +1,164 @@
+"""The ``femgran`` command line: list | show | validate | mesh | demo.
+
+Every command validates its scene first and stops with the validation message (exit status 2)
+before any mesh is built or file written. Only MPI rank 0 prints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from femgran import scenes
+from femgran.scene import Scene, SceneError
+
+__all__ = ["main"]
+
+
+def _rank() -> int:
+    if "mpi4py" not in sys.modules:
+        return 0
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD.rank
+
+
+def _say(*args, **kwargs) -> None:
+    if _rank() == 0:
+        print(*args, **kwargs, flush=True)
+
+
+def _scene(args) -> Scene:
+    return scenes.resolve(args.scene, args.set or [])
+
+
+def _add_scene_args(p: argparse.ArgumentParser, default: str | None = None) -> None:
+    if default is None:
+        p.add_argument("scene", help="packaged scene name (femgran list) or a TOML file")
+    else:
+        p.add_argument("scene", nargs="?", default=default, help=f"scene (default {default})")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a scene value, e.g. --set initial.aspect_ratio=2 (repeatable)",
+    )
+
+
+def cmd_list(args) -> int:
+    """Print the packaged scenes with their one-line descriptions."""
+    for name in scenes.names():
+        s = scenes.get(name)
+        _say(f"{name:<20} {s.description}")
+    return 0
+
+
+def describe_scene(s: Scene) -> str:
+    """Derived quantities of a scene, for people (``femgran show``)."""
+    from femgran.initial import effective_species, percent_small
+
+    g = s.geometry
+    fv = s.numerics.fv
+    nx, ny = round(g.length / fv.dx), round(g.height / fv.dx)
+    lines = [
+        f"# {s.name}: {s.description}",
+        f"# column x0 = {s.x0:g} m, h0 = {s.h0:g} m, a = {s.aspect_ratio:g}; channel"
+        f" {g.length:g} m x {g.height:g} m" + (f", {g.slope:g} deg reach" if g.slope else ""),
+        f"# reduced gravity g' = {s.reduced_gravity:.4g} m/s^2; fluid model: {s.physics.fluid}",
+        f"# simulated species: {', '.join(sp.name for sp in effective_species(s))}",
+        f"# FV grid {nx} x {ny} = {nx * ny} cells (dx = {fv.dx:g} m, dt = {fv.dt:g} s)",
+    ]
+    ps = percent_small(s)
+    if ps is not None:
+        lines.append(f"# initial % small (table 3.3 definition) = {ps:.1f} %")
+    return "\n".join(lines)
+
+
+def cmd_show(args) -> int:
+    """Print a scene as resolved TOML, headed by its derived quantities."""
+    s = _scene(args)
+    _say(describe_scene(s))
+    _say(s.to_toml())
+    return 0
+
+
+def cmd_validate(args) -> int:
+    """Validate a scene file; exit status 0 when valid."""
+    s = _scene(args)
+    _say(f"{args.scene}: valid ({s.name}, {len(s.species)} species, fluid {s.physics.fluid})")
+    return 0
+
+
+def cmd_mesh(args) -> int:
+    """Build the scene's FEM mesh, write it with its tags for ParaView and report its quality."""
+    from femgran import meshing
+
+    s = _scene(args)
+    out = Path(args.out or f"results/mesh-{s.name}")
+    spec = meshing.channel_spec(s)
+    if _rank() == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    md = meshing.create_mesh(spec, msh_path=out / "channel.msh")
+    path = meshing.write_mesh(md, out / "channel.xdmf")
+    report = meshing.mesh_report(md.mesh)
+    _say(meshing.describe(report))
+    _say(f"wrote {path} and {out / 'channel.msh'}")
+    if _rank() == 0:
+        (out / "mesh.json").write_text(json.dumps(report, indent=2))
+    return 0
+
+
+def cmd_demo(args) -> int:
+    """The default scene's initial state: mesh, volume fraction, ParaView files and a PNG."""
+    from femgran.demo import initial_state
+
+    s = _scene(args)
+    out = Path(args.out)
+    paths = initial_state(s, out)
+    _say(describe_scene(s))
+    for label, p in paths.items():
+        _say(f"{label:<10} {p}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``femgran`` command."""
+    p = argparse.ArgumentParser(
+        prog="femgran",
+        description="Dense heterogeneous granular flows: FEniCSx FEM and a finite-volume reference.",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    sp = sub.add_parser("list", help="packaged scenes")
+    sp.set_defaults(func=cmd_list)
+    sp = sub.add_parser("show", help="a scene as resolved TOML with derived quantities")
+    _add_scene_args(sp)
+    sp.set_defaults(func=cmd_show)
+    sp = sub.add_parser("validate", help="validate a scene file")
+    _add_scene_args(sp)
+    sp.set_defaults(func=cmd_validate)
+    sp = sub.add_parser("mesh", help="write the scene's mesh with tags for ParaView")
+    _add_scene_args(sp)
+    sp.add_argument("--out", help="output folder (default results/mesh-NAME)")
+    sp.set_defaults(func=cmd_mesh)
+    sp = sub.add_parser("demo", help="the default scene's initial state (mesh, c, ParaView, PNG)")
+    _add_scene_args(sp, default=scenes.DEFAULT)
+    sp.add_argument("--out", default="results/demo", help="output folder")
+    sp.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``femgran`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except SceneError as exc:
+        if _rank() == 0:
+            print(f"femgran: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

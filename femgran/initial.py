@@ -1,0 +1,110 @@
+"""Initial volume fractions of a scene (thesis §3.1, tables 3.1–3.3), evaluated at points.
+
+Both backends sample these functions, the FV scheme at its cell centres and the FEM scheme at the
+interpolation points of its volume-fraction space, so the two start from the same state.
+
+The column occupies ``x_start <= x <= x_start + x0`` and ``b(x) <= y <= b(x) + h0`` where b is
+the local bed height (zero on a flat channel; on a sloped channel the column is a layer of
+thickness h0 that follows the inclined bed).
+
+- ``column``: one species at ``concentration`` × c (c: loose packing).
+- ``layered`` (table 3.3, sets A): large grains (species 1) at c up to ``h2`` h0; small grains
+  (species 0) fill the interstices of the large packing up to ``min(h1, h2)`` h0 with
+  c1 = (1 − √(d1/d2)) c (1 − c), the Fedors–Landel optimum c*(X2 = 1/(2 − c)) − c (eq. 2.50,
+  the same level as the interstitial-void limit of criterion 2.54); from ``h2`` to ``h1`` h0
+  the small grains alone at c.
+- ``mixture`` (table 3.3, sets B): a homogeneous mixture with X1 = ``small_fraction`` packed at
+  the Fedors–Landel mixture packing c*(d1/d2, X2 = 1 − X1) (eq. 2.50).
+- ``split_fraction`` F (a monodisperse scene run as two identical species, thesis §5.2.1):
+  species 0 holds F c and species 1 holds (1 − F) c everywhere.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from femgran.closures.packing import mixture_packing
+from femgran.scene import Scene, Species
+
+__all__ = ["effective_species", "bed_height", "initial_fractions", "percent_small"]
+
+
+def effective_species(scene: Scene) -> tuple[Species, ...]:
+    """The solid species a solver simulates: the scene's, or two copies when split."""
+    if scene.initial.split_fraction is None:
+        return scene.species
+    sp = scene.species[0]
+    return (
+        dataclasses.replace(sp, name=f"{sp.name}-a"),
+        dataclasses.replace(sp, name=f"{sp.name}-b"),
+    )
+
+
+def bed_height(scene: Scene, x: np.ndarray) -> np.ndarray:
+    """Height of the bed b(x) (m): zero on a flat channel, the inclined reach on a sloped one."""
+    g = scene.geometry
+    x = np.asarray(x, dtype=float)
+    if g.slope <= 0:
+        return np.zeros_like(x)
+    rise = g.slope_length * math.tan(math.radians(g.slope))
+    return np.where(x < g.slope_length, rise * (1.0 - x / g.slope_length), 0.0)
+
+
+def initial_fractions(scene: Scene, x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
+    """Volume fraction of every simulated species at the points (x, y).
+
+    Args:
+        scene: a validated scene.
+        x, y: point coordinates (m), arrays of one shape.
+
+    Returns:
+        One array per entry of :func:`effective_species`, same shape as ``x``.
+    """
+    x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+    ini = scene.initial
+    b = bed_height(scene, x)
+    eta = (y - b) / scene.h0  # height above the bed in units of h0
+    inside = (x >= ini.x_start) & (x <= ini.x_start + scene.x0) & (eta >= 0.0)
+    c = scene.species[0].packing
+    if ini.kind == "column":
+        col = np.where(inside & (eta <= 1.0), ini.concentration * c, 0.0)
+        if ini.split_fraction is None:
+            return [col]
+        f = ini.split_fraction
+        return [f * col, (1.0 - f) * col]
+    small, large = scene.species
+    ratio = small.diameter / large.diameter
+    if ini.kind == "layered":
+        c_large = large.packing
+        fill = float(mixture_packing(ratio, 1.0 / (2.0 - c_large), c_large)) - c_large
+        c2 = np.where(inside & (eta <= ini.h2), c_large, 0.0)
+        c1 = np.where(inside & (eta <= min(ini.h1, ini.h2)), fill, 0.0)
+        c1 = np.where(inside & (eta > ini.h2) & (eta <= ini.h1), small.packing, c1)
+        return [ini.concentration * c1, ini.concentration * c2]
+    if ini.kind == "mixture":
+        x1 = ini.small_fraction
+        c_mix = float(mixture_packing(ratio, 1.0 - x1, small.packing))
+        col = np.where(inside & (eta <= 1.0), ini.concentration * c_mix, 0.0)
+        return [x1 * col, (1.0 - x1) * col]
+    raise ValueError(f"initial.kind: unknown kind {ini.kind!r}")  # guarded by validation
+
+
+def percent_small(scene: Scene, n: int = 400) -> float | None:
+    """The thesis's "% small" of the initial column, 100 (h0 x0)^-1 ∫∫ c1/(c1 + c2) dx dy.
+
+    Evaluated with the midpoint rule on n × n points of the column (table 3.3 caption); None for
+    a monodisperse scene.
+    """
+    if len(scene.species) != 2 or scene.initial.split_fraction is not None:
+        return None
+    s = (np.arange(n) + 0.5) / n
+    x = scene.initial.x_start + s[None, :] * scene.x0
+    xb = np.broadcast_to(x, (n, n))
+    y = bed_height(scene, xb) + s[:, None] * scene.h0
+    c1, c2 = initial_fractions(scene, xb, y)
+    tot = c1 + c2
+    frac = np.divide(c1, tot, out=np.zeros_like(tot), where=tot > 0)
+    return 100.0 * float(frac.mean())

@@ -1,0 +1,98 @@
+"""Output files: ParaView time series (VTX/ADIOS2 and XDMF/HDF5) and PNG pictures of fields.
+
+Solvers never open files; these writers are called by the run loop's subscribers and by the
+command line. Everything here is MPI-collective unless it says rank 0.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["write_fields_xdmf", "write_fields_vtx", "cell_field_png"]
+
+
+def write_fields_xdmf(path: Path, mesh, functions: Sequence, t: float = 0.0, facet_tags=None):
+    """Write the mesh, its facet tags and cell/nodal fields to one XDMF file (ParaView)."""
+    from dolfinx.io import XDMFFile
+
+    path = Path(path)
+    with XDMFFile(mesh.comm, str(path), "w") as xdmf:
+        xdmf.write_mesh(mesh)
+        if facet_tags is not None:
+            mesh.topology.create_connectivity(mesh.topology.dim - 1, mesh.topology.dim)
+            xdmf.write_meshtags(facet_tags, mesh.geometry)
+        for f in functions:
+            xdmf.write_function(f, t)
+    return path
+
+
+def write_fields_vtx(path: Path, mesh, functions: Sequence, t: float = 0.0) -> Path:
+    """Write functions of one space to a VTX (ADIOS2 ``.bp``) folder ParaView opens directly."""
+    from dolfinx.io import VTXWriter
+
+    path = Path(path)
+    with VTXWriter(mesh.comm, str(path), list(functions), engine="BP4") as vtx:
+        vtx.write(t)
+    return path
+
+
+def cell_field_png(
+    path: Path,
+    mesh,
+    values: np.ndarray,
+    name: str,
+    title: str = "",
+    clim: tuple[float, float] | None = None,
+) -> Path | None:
+    """A PNG picture of a cell-wise field, rendered off-screen with pyvista (rank 0 writes).
+
+    Args:
+        path: the PNG file.
+        mesh: a DOLFINx mesh.
+        values: one value per local owned cell.
+        name: the field's label in the colour bar.
+        title: text drawn above the picture.
+        clim: colour range; default the data range.
+
+    Returns:
+        The path on rank 0, None on other ranks.
+    """
+    import dolfinx.plot
+
+    comm = mesh.comm
+    tdim = mesh.topology.dim
+    n_local = mesh.topology.index_map(tdim).size_local
+    cells = np.arange(n_local, dtype=np.int32)
+    topology, cell_types, x = dolfinx.plot.vtk_mesh(mesh, tdim, cells)
+    parts = comm.gather((topology, cell_types, x, np.asarray(values[:n_local])), root=0)
+    if comm.rank != 0:
+        return None
+    os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+    import pyvista
+
+    pyvista.OFF_SCREEN = True
+    grids = []
+    for topo, ctypes, xx, vals in parts:
+        if len(ctypes) == 0:
+            continue
+        g = pyvista.UnstructuredGrid(topo, ctypes, xx)
+        g.cell_data[name] = vals
+        grids.append(g)
+    grid = grids[0] if len(grids) == 1 else pyvista.merge(grids)
+    plotter = pyvista.Plotter(off_screen=True, window_size=(1600, 700))
+    plotter.add_mesh(
+        grid, scalars=name, cmap="viridis", clim=clim, show_edges=grid.n_cells <= 5000,
+        scalar_bar_args={"title": name, "vertical": True},
+    )
+    if title:
+        plotter.add_text(title, font_size=12)
+    plotter.view_xy()
+    plotter.camera.zoom(1.3)
+    path = Path(path)
+    plotter.screenshot(str(path))
+    plotter.close()
+    return path
