@@ -19,16 +19,16 @@ SYSLIBS := libGLU.so.1:libglu1-mesa libGL.so.1:libgl1 libX11.so.6:libx11-6 libXe
 .PHONY: demo test setup sysdeps lint clean
 
 demo: setup
-	$(VENV)/bin/femgran demo --out $(OUT)
+	@$(VENV)/bin/femgran demo --out $(OUT)
 
 test: setup
-	$(PY) -m pytest $(PYTEST_ARGS)
+	@$(PY) -m pytest $(PYTEST_ARGS)
 
 setup: sysdeps $(STAMP)
 
 # Installs the missing Debian libraries (as root with apt-get), or says which ones are missing.
 sysdeps:
-	missing=""
+	@missing=""
 	for pair in $(SYSLIBS); do
 	  lib=$${pair%%:*}; pkg=$${pair##*:}
 	  if ! /sbin/ldconfig -p 2>/dev/null | grep -q "$$lib"; then missing="$$missing $$pkg"; fi
@@ -46,7 +46,7 @@ sysdeps:
 # Creates .venv from a Python >= 3.12 found on this machine and installs femgran editable with its
 # test extra. Re-runs only when pyproject.toml changes (or the venv is gone).
 $(STAMP): pyproject.toml
-	ok() { "$$1" -c 'import sys, venv, ensurepip; sys.exit(sys.version_info < (3, 12))' 2>/dev/null; }
+	@ok() { "$$1" -c 'import sys, venv, ensurepip; sys.exit(sys.version_info < (3, 12))' 2>/dev/null; }
 	pick=""
 	if [ -x "$(PY)" ] && ok "$(PY)"; then pick=existing; fi
 	if [ -z "$$pick" ]; then
@@ -69,7 +69,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 lint: setup
-	$(VENV)/bin/ruff check femgran tests demos
+	@$(VENV)/bin/ruff check femgran tests demos
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

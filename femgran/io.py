@@ -72,6 +72,8 @@ def cell_field_png(
     if comm.rank != 0:
         return None
     os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+    # no X server here: render through EGL (Mesa) instead of trying GLX first
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     import pyvista
 
     pyvista.OFF_SCREEN = True
@@ -86,12 +88,13 @@ def cell_field_png(
     plotter = pyvista.Plotter(off_screen=True, window_size=(1600, 700))
     plotter.add_mesh(
         grid, scalars=name, cmap="viridis", clim=clim, show_edges=grid.n_cells <= 5000,
-        scalar_bar_args={"title": name, "vertical": True},
+        scalar_bar_args={"title": name, "vertical": False, "position_x": 0.3, "position_y": 0.02,
+                          "width": 0.4, "height": 0.08},
     )
     if title:
         plotter.add_text(title, font_size=12)
     plotter.view_xy()
-    plotter.camera.zoom(1.3)
+    plotter.camera.tight(padding=0.18)
     path = Path(path)
     plotter.screenshot(str(path))
     plotter.close()

@@ -238,7 +238,7 @@ class Scene:
     @property
     def aspect_ratio(self) -> float:
         """a = h0/x0."""
-        return self.h0 / self.x0
+        return float(self.initial.aspect_ratio)
 
     @property
     def has_fluid(self) -> bool:
@@ -391,9 +391,8 @@ def _resolve(scene: Scene, errors: list[str]) -> Scene:
         return scene
     ini = dataclasses.replace(ini, x0=x0, h0=h0, aspect_ratio=a if a is not None else h0 / x0)
     geo = scene.geometry
-    if geo.height is None:
-        rise = geo.slope_length * math.tan(math.radians(geo.slope))
-        geo = dataclasses.replace(geo, height=max(2.0 * h0, h0 + rise))
+    if geo.height is None:  # thesis: H = 2 h0 (on a sloped channel, above the lowest bed)
+        geo = dataclasses.replace(geo, height=2.0 * h0)
     return dataclasses.replace(scene, initial=ini, geometry=geo)
 
 

@@ -83,15 +83,22 @@ NP = XP(
 
 def _make_ufl() -> XP:
     import ufl
+    from ufl.algebra import Abs
 
     ln10 = math.log(10.0)
+
+    def ufl_abs(x: Any) -> Any:
+        # UFL's Abs(Abs(a)) returns the inner Abs and then re-runs __init__ on it with itself as
+        # operand, a cyclic expression that recurses without end; |·| is idempotent, skip it.
+        return x if isinstance(x, Abs) else abs(x)
+
     return XP(
         name="ufl",
         sqrt=ufl.sqrt,
         exp=ufl.exp,
         log=ufl.ln,
         log10=lambda x: ufl.ln(x) / ln10,
-        abs=abs,
+        abs=ufl_abs,
         maximum=ufl.max_value,
         minimum=ufl.min_value,
         where=ufl.conditional,

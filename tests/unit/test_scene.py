@@ -31,8 +31,15 @@ def test_minimal_scene_resolves_thesis_rule():
 
 @pytest.mark.parametrize(
     "a, binary, x0",
-    [(1.0, False, 0.1), (4.5, False, 0.1), (5.0, False, 0.05), (16.0, False, 0.05),
-     (4.0, True, 0.1), (4.5, True, 0.05), (8.0, True, 0.05)],
+    [
+        (1.0, False, 0.1),
+        (4.5, False, 0.1),
+        (5.0, False, 0.05),
+        (16.0, False, 0.05),
+        (4.0, True, 0.1),
+        (4.5, True, 0.05),
+        (8.0, True, 0.05),
+    ],
 )
 def test_column_length_rule_tables_31_32(a, binary, x0):
     from femgran.scene import column_length_rule
@@ -64,7 +71,7 @@ def test_column_length_rule_tables_31_32(a, binary, x0):
         ("numerics.fv.relax_velocity=1.5", "numerics.fv.relax_velocity: must be > 0 and <= 1"),
         ("numerics.fem.element=q2q1", "numerics.fem.element: must be one of rt0-dg0"),
         ("initial.concentration=1.2", "initial.concentration: must be > 0 and <= 1, got 1.2"),
-        ("initial.aspect_ratio=\"big\"", "initial.aspect_ratio: must be a number, got 'big'"),
+        ('initial.aspect_ratio="big"', "initial.aspect_ratio: must be a number, got 'big'"),
         ("initial.split_fraction=2", "initial.split_fraction: must be >= 0 and <= 1, got 2"),
         ("boundary.solid_wall=sticky", "boundary.solid_wall: must be one of coulomb"),
         ("species[0].diameter=inf", "species[0].diameter: must be a finite number"),
@@ -107,14 +114,20 @@ def test_required_fields():
 @pytest.mark.parametrize(
     "data_update, overrides, message",
     [
-        ({"fluid": {"name": "syrup", "density": 3000.0, "viscosity": 1.0}}, [],
-         "species[0].density: must be > fluid.density = 3000 kg/m^3"),
+        (
+            {"fluid": {"name": "syrup", "density": 3000.0, "viscosity": 1.0}},
+            [],
+            "species[0].density: must be > fluid.density = 3000 kg/m^3",
+        ),
         ({}, ["physics.fluid=laminar"], "physics.fluid: 'laminar' needs a [fluid] table"),
         ({}, ["initial.x_start=1.45"], "initial.x0: the column [1.45, 1.55] m must lie inside"),
         ({}, ["geometry.height=0.15"], "initial.h0: the column height must be < the channel top"),
         ({}, ["geometry.slope=20"], "geometry.slope_length: a sloped channel needs both"),
-        ({}, ["geometry.slope=20", "geometry.slope_length=2"],
-         "geometry.slope_length: must be < geometry.length = 1.5 m"),
+        (
+            {},
+            ["geometry.slope=20", "geometry.slope_length=2"],
+            "geometry.slope_length: must be < geometry.length = 1.5 m",
+        ),
         ({}, ["initial.kind=layered"], "initial.kind: 'layered' needs two species"),
         ({}, ["geometry.refine=2"], "geometry.refine: only the unstructured mesh is refined"),
         ({}, ["numerics.fv.dx=0.08"], "numerics.fv.dx: must be <= half the column's smaller side"),
@@ -131,10 +144,15 @@ def test_consistency_rules(data_update, overrides, message):
 
 
 def test_binary_order_and_split_rules():
-    two = {**BASE, "species": [{"name": "a", "diameter": 0.003}, {"name": "b", "diameter": 0.001}],
-           "initial": {"aspect_ratio": 3.0, "kind": "mixture"}}
+    two = {
+        **BASE,
+        "species": [{"name": "a", "diameter": 0.003}, {"name": "b", "diameter": 0.001}],
+        "initial": {"aspect_ratio": 3.0, "kind": "mixture"},
+    }
     errs = errors_of(two)
-    assert any("species[0].diameter: binary mixtures list the small grains first" in e for e in errs)
+    assert any(
+        "species[0].diameter: binary mixtures list the small grains first" in e for e in errs
+    )
     same = {**two, "species": [{"name": "a", "diameter": 0.001}, {"name": "a", "diameter": 0.003}]}
     assert any("species: names must be unique" in e for e in errors_of(same))
     errs = errors_of(two, ["initial.split_fraction=0.5", "species[0].diameter=0.0002"])
@@ -152,13 +170,26 @@ def test_override_parsing_and_list_index():
 
 
 def test_design_examples_of_set():
-    s = scenes.get("set1", ["initial.aspect_ratio=2", "species[0].diameter=0.0007",
-                            "physics.friction=false", "numerics.fv.dx=0.00714"])
+    s = scenes.get(
+        "set1",
+        [
+            "initial.aspect_ratio=2",
+            "species[0].diameter=0.0007",
+            "physics.friction=false",
+            "numerics.fv.dx=0.00714",
+        ],
+    )
     assert (s.x0, s.h0, s.species[0].diameter, s.physics.friction) == (0.1, 0.2, 0.0007, False)
 
 
-TABLE_31 = {1: (1.2, 1.7e-5, 3.0e-3), 2: (1.2, 1.7e-5, 0.7e-3), 3: (1.2, 1.7e-5, 0.2e-3),
-            4: (1000.0, 0.1e-5, 3.0e-3), 5: (1000.0, 0.1e-5, 0.7e-3), 6: (1000.0, 0.1e-5, 0.2e-3)}
+TABLE_31 = {
+    1: (1.2, 1.7e-5, 3.0e-3),
+    2: (1.2, 1.7e-5, 0.7e-3),
+    3: (1.2, 1.7e-5, 0.2e-3),
+    4: (1000.0, 0.1e-5, 3.0e-3),
+    5: (1000.0, 0.1e-5, 0.7e-3),
+    6: (1000.0, 0.1e-5, 0.2e-3),
+}
 
 
 @pytest.mark.parametrize("n", sorted(TABLE_31))
@@ -168,7 +199,12 @@ def test_packaged_sets_match_table_31(n):
     assert s.fluid.density == rho and s.fluid.viscosity == pytest.approx(rho * nu, rel=1e-12)
     (sp,) = s.species
     assert (sp.diameter, sp.density, sp.packing, sp.restitution, sp.friction_angle) == (
-        d, 2500.0, 0.6, 0.95, 26.0)
+        d,
+        2500.0,
+        0.6,
+        0.95,
+        26.0,
+    )
     assert (s.numerics.fv.dx, s.numerics.fv.dt, s.geometry.length) == (7.14e-3, 2.5e-3, 1.5)
     assert s.geometry.height == pytest.approx(2 * s.h0)
     for a, x0 in ((2.0, 0.1), (6.0, 0.05)):
@@ -176,8 +212,10 @@ def test_packaged_sets_match_table_31(n):
         assert t.x0 == x0 and t.h0 == pytest.approx(a * x0)
 
 
-@pytest.mark.parametrize("base, d1, rho", [("A1", 0.2e-3, 1.2), ("B1", 0.7e-3, 1.2),
-                                           ("A2", 0.2e-3, 1000.0), ("B2", 0.7e-3, 1000.0)])
+@pytest.mark.parametrize(
+    "base, d1, rho",
+    [("A1", 0.2e-3, 1.2), ("B1", 0.7e-3, 1.2), ("A2", 0.2e-3, 1000.0), ("B2", 0.7e-3, 1000.0)],
+)
 def test_packaged_binary_sets_match_table_32(base, d1, rho):
     for name in [n for n in scenes.names() if n.startswith(base + ".")]:
         s = scenes.get(name)
@@ -191,8 +229,9 @@ def test_packaged_binary_sets_match_table_32(base, d1, rho):
 def test_experiment_names_follow_table_33():
     names = scenes.names()
     for base, n in (("A1", 7), ("A2", 7), ("B1", 4), ("B2", 4)):
-        assert [x for x in names if x.startswith(base + ".")] == [f"{base}.{i}" for i in
-                                                                   range(1, n + 1)]
+        assert [x for x in names if x.startswith(base + ".")] == [
+            f"{base}.{i}" for i in range(1, n + 1)
+        ]
     assert "set1" in names and "sloped-set1" in names and "unstructured-set1" in names
     a5 = scenes.get("A1.5").initial
     assert (a5.h1, a5.h2) == (1.0, pytest.approx(2 / 3))
