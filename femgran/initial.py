@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from femgran.closures.packing import mixture_packing
+from femgran.closures.packing import interstitial_fill, mixture_packing
 from femgran.scene import Scene, Species
 
 __all__ = ["effective_species", "bed_height", "initial_fractions", "percent_small"]
@@ -79,10 +79,16 @@ def initial_fractions(scene: Scene, x: np.ndarray, y: np.ndarray) -> list[np.nda
     ratio = small.diameter / large.diameter
     if ini.kind == "layered":
         c_large = large.packing
-        fill = float(mixture_packing(ratio, 1.0 / (2.0 - c_large), c_large)) - c_large
-        c2 = np.where(inside & (eta <= ini.h2), c_large, 0.0)
-        c1 = np.where(inside & (eta <= min(ini.h1, ini.h2)), fill, 0.0)
-        c1 = np.where(inside & (eta > ini.h2) & (eta <= ini.h1), small.packing, c1)
+        # the interstitial limit of eq. 2.54 itself, so the layer sits exactly on that
+        # threshold (c*(X2 = 1/(2 − c)) − c is the same number up to rounding, which can
+        # fall an ulp short of it)
+        fill = float(interstitial_fill(ratio, c_large))
+        # A layer of zero height holds nothing, not even on the bed line eta = 0 (A.1 has no
+        # small grains, A.7 no large ones), which vertex-based interpolation points sample.
+        large_zone = inside & (eta <= ini.h2) & (ini.h2 > 0)
+        small_zone = inside & (eta <= ini.h1) & (ini.h1 > 0)
+        c2 = np.where(large_zone, c_large, 0.0)
+        c1 = np.where(small_zone, np.where(large_zone, fill, small.packing), 0.0)
         return [ini.concentration * c1, ini.concentration * c2]
     if ini.kind == "mixture":
         x1 = ini.small_fraction

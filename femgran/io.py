@@ -7,12 +7,15 @@ command line. Everything here is MPI-collective unless it says rank 0.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 __all__ = ["write_fields_xdmf", "write_fields_vtx", "cell_field_png"]
+
+_LINEAR_VTK = {69: 5, 70: 9}  # VTK_LAGRANGE_TRIANGLE -> VTK_TRIANGLE, _QUADRILATERAL -> VTK_QUAD
 
 
 def write_fields_xdmf(path: Path, mesh, functions: Sequence, t: float = 0.0, facet_tags=None):
@@ -27,7 +30,44 @@ def write_fields_xdmf(path: Path, mesh, functions: Sequence, t: float = 0.0, fac
             xdmf.write_meshtags(facet_tags, mesh.geometry)
         for f in functions:
             xdmf.write_function(f, t)
+    if mesh.comm.rank == 0:
+        _inline_includes(path)
+    mesh.comm.barrier()
     return path
+
+
+_INCLUDE = re.compile(r'<xi:include\s+xpointer="xpointer\((?P<target>[^"]*)\)"\s*/>')
+_MESH_PARTS = {
+    "/Xdmf/Domain/Grid/Geometry": ("Geometry",),
+    "/Xdmf/Domain/Grid[@GridType='Uniform'][1]/*[self::Topology or self::Geometry]": (
+        "Topology",
+        "Geometry",
+    ),
+}
+
+
+def _inline_includes(path: Path) -> None:
+    """Replace DOLFINx's XIncludes of the mesh's topology and geometry by copies of them.
+
+    VTK's vtkXdmfReader (ParaView's "XDMF Reader") crashes on the XPath ``xi:include`` that
+    DOLFINx writes into every tag and function grid (see also ``meshing._inline_geometry``).
+    The copies refer to the same HDF5 datasets, so nothing is duplicated on disk and DOLFINx
+    reads the file as before. The first grid is the mesh (``write_mesh`` comes first).
+    """
+    text = path.read_text()
+    parts = {
+        tag: m.group(0)
+        for tag in ("Topology", "Geometry")
+        if (m := re.search(rf"<{tag}\b.*?</{tag}>", text, re.DOTALL)) is not None
+    }
+
+    def copy(match: re.Match) -> str:
+        tags = _MESH_PARTS.get(match.group("target"))
+        if tags is None or any(tag not in parts for tag in tags):
+            return match.group(0)
+        return "".join(parts[tag] for tag in tags)
+
+    path.write_text(_INCLUDE.sub(copy, text))
 
 
 def write_fields_vtx(path: Path, mesh, functions: Sequence, t: float = 0.0) -> Path:
@@ -68,6 +108,14 @@ def cell_field_png(
     n_local = mesh.topology.index_map(tdim).size_local
     cells = np.arange(n_local, dtype=np.int32)
     topology, cell_types, x = dolfinx.plot.vtk_mesh(mesh, tdim, cells)
+    if mesh.geometry.cmaps[0].degree == 1:
+        # DOLFINx labels its cells as VTK Lagrange cells, which VTK tessellates into triangles
+        # whose diagonals the picture then draws as mesh edges; degree-1 Lagrange cells are the
+        # linear VTK cells with the same vertex order.
+        for lagrange, linear in _LINEAR_VTK.items():
+            cell_types = np.where(cell_types == lagrange, linear, cell_types).astype(
+                cell_types.dtype
+            )
     parts = comm.gather((topology, cell_types, x, np.asarray(values[:n_local])), root=0)
     if comm.rank != 0:
         return None
