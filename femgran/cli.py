@@ -1,4 +1,4 @@
-"""The ``femgran`` command line: list | show | validate | mesh | demo.
+"""The ``femgran`` command line: list | show | validate | mesh | demo | run.
 
 Every command validates its scene first and stops with the validation message (exit status 2)
 before any mesh is built or file written. Only MPI rank 0 prints.
@@ -123,6 +123,28 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_run(args) -> int:
+    """Simulate a scene; exit status 1 when the run did not complete."""
+    from femgran.run import run
+
+    s = _scene(args)
+    out = Path(args.out or f"results/{s.name}-{args.backend}")
+    result = run(s, backend=args.backend, out=out, progress=not args.no_progress and _rank() == 0)
+    sm = result.summary
+    _say(f"{sm['status']}: {sm['message']}")
+    _say(
+        f"x_F = {sm['x_front_final']:.4g} m, runout (x_inf - x0)/x0 = {sm['runout']:.3g},"
+        f" u_F = {sm['front_speed_max']:.3g} m/s, h_e/h0 = {sm['h_e_over_h0']:.3g},"
+        f" time to rest = {sm['time_to_rest']} s"
+    )
+    _say(
+        f"{sm['cells']} cells, {sm['steps']} steps in {sm['wall_time_s']:.1f} s;"
+        f" mass drift {sm['mass_drift_rel']:.1e}, max(c - c*) = {sm['c_overshoot_max']:.2e}"
+    )
+    _say(f"wrote {out}/summary.json, timeseries.csv, fields.pvd and PNGs")
+    return 0 if result.status == "completed" else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``femgran`` command."""
     p = argparse.ArgumentParser(
@@ -146,6 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scene_args(sp, default=scenes.DEFAULT)
     sp.add_argument("--out", default="results/demo", help="output folder")
     sp.set_defaults(func=cmd_demo)
+    sp = sub.add_parser("run", help="simulate a scene")
+    _add_scene_args(sp)
+    sp.add_argument("--backend", default="fv", help="fv (finite-volume reference)")
+    sp.add_argument("--out", help="output folder (default results/NAME-BACKEND)")
+    sp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sp.set_defaults(func=cmd_run)
     return p
 
 

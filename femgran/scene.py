@@ -61,6 +61,8 @@ FLUID_WALLS = ("no-slip", "free-slip")
 FEM_ELEMENTS = ("rt0-dg0", "taylor-hood", "p1p1-pspg")
 FEM_TRANSPORT = ("donor", "dg1-limited", "supg")
 FEM_FRICTION = ("projection", "regularised")
+FV_FRICTION = ("projection", "regularised")
+FRICTION_PRESSURES = ("overburden", "packing")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -168,9 +170,15 @@ class NumericsFV:
     dt: float = rule(2.5e-3, gt=0, le=1, unit="s", doc="time step Δt")
     tol_velocity: float = rule(1.0e-3, gt=0, unit="m/s", doc="SIMPLE convergence: velocity change")
     max_iterations: int = rule(50, ge=1, le=10000, doc="SIMPLE iterations per step")
-    relax_velocity: float = rule(0.7, gt=0, le=1, doc="under-relaxation of velocities")
-    relax_pressure: float = rule(0.3, gt=0, le=1, doc="under-relaxation of pressures")
+    relax_velocity: float = rule(
+        1.0, gt=0, le=1, doc="Patankar under-relaxation of the regularised-friction predictor"
+    )
+    relax_pressure: float = rule(1.0, gt=0, le=1, doc="under-relaxation of the friction load")
     sign_width: float = rule(1.0e-3, gt=0, unit="m/s", doc="width of the regularised sign")
+    friction: str = rule("projection", choices=FV_FRICTION, doc="Coulomb sign treatment")
+    friction_pressure: str = rule(
+        "overburden", choices=FRICTION_PRESSURES, doc="pressure that loads Coulomb friction"
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -340,6 +348,17 @@ def parse_override(text: str) -> tuple[list[str | int], Any]:
 def apply_overrides(data: Mapping[str, Any], overrides: list[str] | tuple[str, ...]) -> dict:
     """Apply ``--set`` overrides to raw scene data (validation happens afterwards)."""
     out = copy.deepcopy(dict(data))
+    parsed = [parse_override(t) for t in overrides]
+    # The column is given by two of (aspect_ratio, x0, h0): an override of one of them replaces
+    # the file's choice of the other ones, so `--set initial.aspect_ratio=2` works on a file
+    # that gives x0 and h0 and `--set initial.x0=.. --set initial.h0=..` on one giving a.
+    column_keys = {p[1] for p, _ in parsed if len(p) == 2 and p[0] == "initial"}
+    column_keys &= {"aspect_ratio", "x0", "h0"}
+    if column_keys and isinstance(out.get("initial"), dict):
+        for key in {"aspect_ratio", "x0", "h0"} - column_keys:
+            if key == "x0" and column_keys == {"aspect_ratio"}:
+                continue  # a new a keeps a given x0 (h0 = a x0)
+            out["initial"].pop(key, None)
     for text in overrides:
         path, value = parse_override(text)
         node: Any = out

@@ -133,7 +133,8 @@ def test_required_fields():
         ({}, ["numerics.fv.dx=0.08"], "numerics.fv.dx: must be <= half the column's smaller side"),
         ({}, ["time.t_end=0.01"], "time.output_interval: must be <= time.t_end"),
         ({}, ["numerics.fem.dt=0.1"], "numerics.fem.dt: must be <= time.output_interval"),
-        ({}, ["initial.x0=0.1", "initial.h0=0.3"], "initial.aspect_ratio: 2 contradicts"),
+        ({"initial": {"aspect_ratio": 2.0, "x0": 0.1, "h0": 0.3}}, [],
+         "initial.aspect_ratio: 2 contradicts"),
         ({}, ["output.profile_times=[0.5, 9.0]"], "output.profile_times[1]: must be in [0, 2] s"),
     ],
 )
@@ -167,6 +168,16 @@ def test_override_parsing_and_list_index():
         parse_override("physics.friction")
     with pytest.raises(SceneError, match=r"species\[3\]: index out of range"):
         scenes.get("set1", ["species[3].diameter=0.001"])
+
+
+def test_column_override_replaces_the_files_choice():
+    s = scenes.get("set1", ["initial.x0=0.4", "initial.h0=0.05"])  # the file gives a = 3
+    assert (s.x0, s.h0, s.aspect_ratio) == (0.4, 0.05, pytest.approx(0.125))
+    data = {**BASE, "initial": {"x0": 0.1, "h0": 0.1}}
+    from femgran.scene import apply_overrides
+
+    s = from_dict(apply_overrides(data, ["initial.aspect_ratio=3"]))
+    assert (s.x0, s.h0) == (0.1, pytest.approx(0.3))
 
 
 def test_design_examples_of_set():

@@ -1,0 +1,97 @@
+"""Diagnostics shared by both backends: front, runout, rest, equivalent height, Froude number.
+
+They act on a deposit profile h(x) = ∫ c dy / c* sampled at increasing x (each backend computes
+its own profile) and on time series, so the FV and FEM backends are measured by one definition.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from femgran.closures.scales import equivalent_height, equivalent_height_ratio, froude_number
+
+__all__ = [
+    "FRONT_THRESHOLD",
+    "front_position",
+    "front_speed_max",
+    "time_to_rest",
+    "summarise",
+]
+
+#: The front is where the deposit thickness h(x) = ∫c dy/c* falls below this fraction of h0.
+FRONT_THRESHOLD = 0.01
+
+
+def front_position(x: np.ndarray, h: np.ndarray, threshold: float) -> float:
+    """Furthest x (m) where the deposit thickness h (m) reaches ``threshold`` (m).
+
+    Linear interpolation between the last sample above the threshold and the next one, so the
+    front moves continuously rather than cell by cell.
+    """
+    above = np.nonzero(h >= threshold)[0]
+    if above.size == 0:
+        return float(x[0])
+    k = int(above[-1])
+    if k + 1 >= x.size:
+        return float(x[-1])
+    h0, h1 = h[k], h[k + 1]
+    frac = (h0 - threshold) / (h0 - h1) if h0 > h1 else 0.0
+    return float(x[k] + frac * (x[k + 1] - x[k]))
+
+
+def front_speed_max(t: np.ndarray, x_front: np.ndarray) -> float:
+    """u_F = max dx_F/dt (m/s) from sampled front positions (thesis §5.1.1).
+
+    Uses differences over the output interval (the samples given), so its resolution is the
+    output interval, as the thesis's 50 frames per second video.
+    """
+    if len(t) < 2:
+        return 0.0
+    dxdt = np.diff(x_front) / np.diff(t)
+    return float(max(dxdt.max(), 0.0))
+
+
+def time_to_rest(t: np.ndarray, speed: np.ndarray, rest_speed: float) -> float | None:
+    """First time (s) after which the largest solid speed stays below ``rest_speed``."""
+    moving = np.nonzero(speed >= rest_speed)[0]
+    if moving.size == 0:
+        return float(t[0])
+    k = int(moving[-1])
+    return float(t[k + 1]) if k + 1 < len(t) else None
+
+
+def summarise(scene, series: dict[str, np.ndarray]) -> dict:
+    """Run-contract numbers (DESIGN.md §3) from the diagnostic time series.
+
+    Args:
+        scene: the validated scene.
+        series: arrays ``t``, ``x_front``, ``max_speed``, ``mass_drift``, ``c_overshoot``.
+    """
+    t, xf = series["t"], series["x_front"]
+    u_f = front_speed_max(t, xf)
+    g = scene.physics.gravity
+    h_e = equivalent_height(u_f, g) if u_f > 0 else 0.0
+    # Fr (thesis 5.3) measures a run in a fluid against the dry equivalent height of fit (5.2)
+    fr = None
+    if scene.has_fluid and 1.0 <= scene.aspect_ratio <= 16.0:
+        h_e_dry = float(equivalent_height_ratio(scene.aspect_ratio)) * scene.h0
+        fr = float(froude_number(u_f, scene.reduced_gravity, h_e_dry))
+    rest = time_to_rest(t, series["max_speed"], scene.time.rest_speed)
+    x_final = float(xf[-1])
+    x_end0 = scene.initial.x_start + scene.x0
+    return {
+        "x0": scene.x0,
+        "h0": scene.h0,
+        "aspect_ratio": scene.aspect_ratio,
+        "x_front_final": x_final,
+        "runout": (x_final - x_end0) / scene.x0,
+        "front_speed_max": u_f,
+        "time_to_rest": rest,
+        "h_e_over_h0": h_e / scene.h0,
+        "froude": fr,
+        "mass_drift_rel": float(np.max(np.abs(series["mass_drift"]))),
+        "c_overshoot_max": float(np.max(series["c_overshoot"])),
+        "front_speed_free_fall_ratio": u_f / math.sqrt(2 * g * scene.h0),
+    }

@@ -1,0 +1,242 @@
+"""The staggered (MAC) Cartesian grid of the thesis's scheme (Appendix, §3.2).
+
+Scalars (c, p) live at cell centres, shape (nx, ny); the horizontal velocity u on vertical faces,
+shape (nx + 1, ny); the vertical velocity v on horizontal faces, shape (nx, ny + 1). The walls of
+the closed box carry zero normal velocity, so only interior faces are unknowns: u[1:-1, :] and
+v[:, 1:-1]. Flattening is C order. Every operator here is a sparse matrix built once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["Grid", "Links"]
+
+
+@dataclass(frozen=True)
+class Links:
+    """Pairs of velocity dofs of one component that exchange friction impulses.
+
+    A link l joins dof ``a[l]`` to dof ``b[l]``; ``b[l] = -1`` means the wall (at rest, of
+    infinite mass). ``C`` is the link–dof incidence (+1 at a, −1 at b), so that C u = u_a − u_b.
+    Links are ordered chain by chain (wall, inner links, wall), so that C M⁻¹ Cᵀ is tridiagonal.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    C: sp.csr_matrix
+    cells: np.ndarray  # (n_links, 4) cells whose mean pressure loads the link (-1 = none)
+    area: float  # m, length of the link's face in 2-D
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A uniform staggered grid on [0, length] × [0, height]."""
+
+    nx: int
+    ny: int
+    length: float
+    height: float
+    dx: float = field(init=False)
+    dy: float = field(init=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "dx", self.length / self.nx)
+        object.__setattr__(self, "dy", self.height / self.ny)
+
+    @classmethod
+    def for_channel(cls, length: float, height: float, dx: float) -> "Grid":
+        """The grid of cell size close to ``dx`` that fits the channel exactly."""
+        return cls(max(2, round(length / dx)), max(2, round(height / dx)), length, height)
+
+    # -- sizes and coordinates ---------------------------------------------------------------
+    @property
+    def n_cells(self) -> int:
+        """Number of cells."""
+        return self.nx * self.ny
+
+    @property
+    def n_u(self) -> int:
+        """Number of interior u dofs."""
+        return (self.nx - 1) * self.ny
+
+    @property
+    def n_v(self) -> int:
+        """Number of interior v dofs."""
+        return self.nx * (self.ny - 1)
+
+    @property
+    def xc(self) -> np.ndarray:
+        """Cell-centre x (m), shape (nx,)."""
+        return (np.arange(self.nx) + 0.5) * self.dx
+
+    @property
+    def yc(self) -> np.ndarray:
+        """Cell-centre y (m), shape (ny,)."""
+        return (np.arange(self.ny) + 0.5) * self.dy
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cell-centre coordinates, each of shape (nx, ny)."""
+        return np.meshgrid(self.xc, self.yc, indexing="ij")
+
+    @property
+    def cell_volume(self) -> float:
+        """Cell area ΔxΔy (m^2, per metre of depth)."""
+        return self.dx * self.dy
+
+    # -- operators (built once, cached) --------------------------------------------------------
+    def _cell(self, i, j):
+        return np.asarray(i) * self.ny + np.asarray(j)
+
+    def grad_u(self) -> sp.csr_matrix:
+        """(p_E − p_W)/Δx at interior u faces: shape (n_u, n_cells)."""
+        return self._cached("_gu", self._build_grad_u)
+
+    def grad_v(self) -> sp.csr_matrix:
+        """(p_N − p_S)/Δy at interior v faces: shape (n_v, n_cells)."""
+        return self._cached("_gv", self._build_grad_v)
+
+    def div_u(self) -> sp.csr_matrix:
+        """Outward volume flux of cells through interior u faces per unit velocity: Δy (±1)."""
+        return self._cached("_du", lambda: sp.csr_matrix(-self.dy * self.dx * self.grad_u().T))
+
+    def div_v(self) -> sp.csr_matrix:
+        """Outward volume flux of cells through interior v faces per unit velocity: Δx (±1)."""
+        return self._cached("_dv", lambda: sp.csr_matrix(-self.dx * self.dy * self.grad_v().T))
+
+    def div_u_sides(self) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """:meth:`div_u` split into the rows of the cell west (−) and east (+) of each face."""
+        return self._cached("_dus", lambda: _split_sides(self.div_u(), self.n_u, self.ny, 1))
+
+    def div_v_sides(self) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """:meth:`div_v` split into the rows of the cell south (−) and north (+) of each face."""
+        return self._cached("_dvs", lambda: _split_sides(self.div_v(), self.n_v, 1, 1))
+
+    def _cached(self, name, build):
+        cache = self.__dict__.setdefault("_cache", {})
+        if name not in cache:
+            cache[name] = build()
+        return cache[name]
+
+    def _build_grad_u(self):
+        i, j = np.meshgrid(np.arange(1, self.nx), np.arange(self.ny), indexing="ij")
+        rows = np.arange(self.n_u)
+        r = np.concatenate([rows, rows])
+        c = np.concatenate([self._cell(i, j).ravel(), self._cell(i - 1, j).ravel()])
+        d = np.concatenate([np.ones(self.n_u), -np.ones(self.n_u)]) / self.dx
+        return sp.csr_matrix((d, (r, c)), shape=(self.n_u, self.n_cells))
+
+    def _build_grad_v(self):
+        i, j = np.meshgrid(np.arange(self.nx), np.arange(1, self.ny), indexing="ij")
+        rows = np.arange(self.n_v)
+        r = np.concatenate([rows, rows])
+        c = np.concatenate([self._cell(i, j).ravel(), self._cell(i, j - 1).ravel()])
+        d = np.concatenate([np.ones(self.n_v), -np.ones(self.n_v)]) / self.dy
+        return sp.csr_matrix((d, (r, c)), shape=(self.n_v, self.n_cells))
+
+    # -- interpolation of cell values to faces ---------------------------------------------------
+    def to_u(self, q: np.ndarray) -> np.ndarray:
+        """Mean of the two cells beside each interior u face: (nx − 1, ny)."""
+        return 0.5 * (q[1:, :] + q[:-1, :])
+
+    def to_v(self, q: np.ndarray) -> np.ndarray:
+        """Mean of the two cells beside each interior v face: (nx, ny − 1)."""
+        return 0.5 * (q[:, 1:] + q[:, :-1])
+
+    def upwind_u(self, q: np.ndarray, u_int: np.ndarray) -> np.ndarray:
+        """Donor-cell value of q at interior u faces for the velocity u_int (nx − 1, ny)."""
+        return np.where(u_int >= 0.0, q[:-1, :], q[1:, :])
+
+    def upwind_v(self, q: np.ndarray, v_int: np.ndarray) -> np.ndarray:
+        """Donor-cell value of q at interior v faces for the velocity v_int (nx, ny − 1)."""
+        return np.where(v_int >= 0.0, q[:, :-1], q[:, 1:])
+
+    def divergence(self, fu: np.ndarray, fv: np.ndarray) -> np.ndarray:
+        """Net outflow of each cell (m^2/s) for face fluxes per unit length on interior faces."""
+        out = np.zeros((self.nx, self.ny))
+        out[:-1, :] += fu * self.dy
+        out[1:, :] -= fu * self.dy
+        out[:, :-1] += fv * self.dx
+        out[:, 1:] -= fv * self.dx
+        return out
+
+    # -- friction links --------------------------------------------------------------------------
+    def links_u(self) -> Links:
+        """Vertical links between u dofs (τ_xy, thesis 2.20), plus bed and lid links."""
+        return self._cached("_lu", self._build_links_u)
+
+    def links_v(self) -> Links:
+        """Horizontal links between v dofs (τ_yx, thesis 2.20), plus side-wall links."""
+        return self._cached("_lv", self._build_links_v)
+
+    def _build_links_u(self) -> Links:
+        # chains along each u column, in order: bed link, the ny − 1 inner links, lid link
+        nxu, ny = self.nx - 1, self.ny
+        idx = np.arange(nxu * ny).reshape(nxu, ny)
+        wall = -np.ones((nxu, 1), int)
+        a = np.concatenate([idx[:, :1], idx[:, :-1], idx[:, -1:]], axis=1)
+        b = np.concatenate([wall, idx[:, 1:], wall], axis=1)
+        fi = np.arange(1, self.nx)[:, None]  # face index i of each chain
+        below = np.concatenate([np.zeros((1,), int), np.arange(ny)])[None, :]  # row under link
+        above = np.concatenate([np.arange(ny), [ny - 1]])[None, :]
+        has_below = np.concatenate([[False], np.ones(ny, bool)])[None, :].repeat(nxu, 0)
+        has_above = np.concatenate([np.ones(ny, bool), [False]])[None, :].repeat(nxu, 0)
+        none = -np.ones((nxu, ny + 1), int)
+        cells = np.stack(
+            [
+                np.where(has_below, self._cell(fi - 1, below), none),
+                np.where(has_below, self._cell(fi, below), none),
+                np.where(has_above, self._cell(fi - 1, above), none),
+                np.where(has_above, self._cell(fi, above), none),
+            ],
+            axis=2,
+        )
+        # the bed link is loaded by the bottom cells, the lid link by the top cells
+        return _links(a.ravel(), b.ravel(), cells.reshape(-1, 4), nxu * ny, self.dx)
+
+    def _build_links_v(self) -> Links:
+        # chains along each v row, in order: left-wall link, the nx − 1 inner links, right wall
+        nx, nyv = self.nx, self.ny - 1
+        idx = np.arange(nx * nyv).reshape(nx, nyv).T  # (nyv, nx): row-major along x
+        wall = -np.ones((nyv, 1), int)
+        a = np.concatenate([idx[:, :1], idx[:, :-1], idx[:, -1:]], axis=1)
+        b = np.concatenate([wall, idx[:, 1:], wall], axis=1)
+        fj = np.arange(1, self.ny)[:, None]  # face index j of each chain
+        left = np.concatenate([np.zeros((1,), int), np.arange(nx)])[None, :]
+        right = np.concatenate([np.arange(nx), [nx - 1]])[None, :]
+        has_left = np.concatenate([[False], np.ones(nx, bool)])[None, :].repeat(nyv, 0)
+        has_right = np.concatenate([np.ones(nx, bool), [False]])[None, :].repeat(nyv, 0)
+        none = -np.ones((nyv, nx + 1), int)
+        cells = np.stack(
+            [
+                np.where(has_left, self._cell(left, fj - 1), none),
+                np.where(has_left, self._cell(left, fj), none),
+                np.where(has_right, self._cell(right, fj - 1), none),
+                np.where(has_right, self._cell(right, fj), none),
+            ],
+            axis=2,
+        )
+        return _links(a.ravel(), b.ravel(), cells.reshape(-1, 4), nx * nyv, self.dy)
+
+
+def _links(a, b, cells, n_dofs, area) -> Links:
+    n = a.shape[0]
+    rows = np.concatenate([np.arange(n), np.arange(n)[b >= 0]])
+    cols = np.concatenate([a, b[b >= 0]])
+    vals = np.concatenate([np.ones(n), -np.ones(int((b >= 0).sum()))])
+    C = sp.csr_matrix((vals, (rows, cols)), shape=(n, n_dofs))
+    return Links(a=a, b=b, C=C, cells=cells, area=area)
+
+
+def _split_sides(div: sp.csr_matrix, n_faces: int, _stride: int, _unused: int):
+    """Split a face→cell divergence into the entry of the lower-index cell (the west/south
+    neighbour, flux leaving it: +) and the higher-index cell (east/north, −)."""
+    coo = div.tocoo()
+    low = coo.data > 0  # the west/south cell sees the face as its outflow side (+)
+    shape = div.shape
+    west = sp.csr_matrix((coo.data[low], (coo.row[low], coo.col[low])), shape=shape)
+    east = sp.csr_matrix((coo.data[~low], (coo.row[~low], coo.col[~low])), shape=shape)
+    return west, east

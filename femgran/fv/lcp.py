@@ -1,0 +1,143 @@
+"""Box-constrained quadratic programs by a primal–dual active set (semismooth Newton) method.
+
+Both set-valued parts of the model are such problems on the staggered grid:
+
+- the packing switch (thesis 2.19/2.28): p >= 0 ⊥ w = q + L p >= 0, with L a weighted graph
+  Laplacian (symmetric M-matrix) — the KKT system of min ½ pᵀLp + qᵀp, p >= 0;
+- Coulomb friction as bounded link impulses: min ½ λᵀAλ + bᵀλ, -Λ <= λ <= Λ, with A = C M⁻¹ Cᵀ
+  (tridiagonal per chain of velocity dofs).
+
+For an M-matrix the active-set iteration converges monotonically in finitely many steps (the
+complementarity is checked directly, not through a residual norm, so mixed-scale rows do not
+cause false failures). Each iteration is one sparse solve on the free (inactive) set.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+__all__ = ["BoxQPResult", "solve_box_qp"]
+
+
+@dataclass
+class BoxQPResult:
+    """Solution of a box-constrained QP.
+
+    Attributes:
+        x: the minimiser.
+        grad: A x + b at the solution (the "slack" w of an LCP).
+        iterations: active-set iterations used.
+        converged: True when the active set stopped changing and the KKT conditions hold.
+        kkt_error: largest violation of the KKT conditions (scaled by diag(A), or absolute when
+            a ``grad_tol`` was given).
+    """
+
+    x: np.ndarray
+    grad: np.ndarray
+    iterations: int
+    converged: bool
+    kkt_error: float
+
+
+def solve_box_qp(
+    A: sp.spmatrix,
+    b: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    x0: np.ndarray | None = None,
+    max_iterations: int = 50,
+    tol: float = 1e-10,
+    tridiagonal: bool = False,
+    grad_tol: float | None = None,
+) -> BoxQPResult:
+    """Minimise ½ xᵀAx + bᵀx subject to lower <= x <= upper (A symmetric positive definite).
+
+    Bounds may be infinite. The method is the primal–dual active set method of Hintermüller, Ito
+    and Kunisch (2002), scaled by diag(A) so that rows of different physical scale are treated
+    alike.
+
+    Args:
+        A: sparse SPD (or an M-matrix that is nonsingular on every free set).
+        b: linear term.
+        lower, upper: bounds (``-np.inf``/``np.inf`` allowed).
+        x0: initial guess (its clip to the bounds is used).
+        max_iterations: limit of active-set iterations.
+        tol: relative KKT tolerance.
+        tridiagonal: A is tridiagonal (friction chains): free sets are solved by a banded
+            O(n) solver instead of a sparse factorisation.
+        grad_tol: absolute tolerance on the gradient A x + b where it should vanish or keep its
+            sign (a physical quantity: a relative velocity, a volume rate); when given it
+            replaces the scaled test ``tol``.
+
+    Returns:
+        A :class:`BoxQPResult`.
+    """
+    A = sp.csr_matrix(A)
+    n = b.shape[0]
+    if n == 0:
+        return BoxQPResult(np.zeros(0), np.zeros(0), 0, True, 0.0)
+    diag = A.diagonal().copy()
+    sup = A.diagonal(1) if tridiagonal else None
+    diag[diag <= 0] = 1.0
+    x = np.clip(np.zeros(n) if x0 is None else x0.astype(float), lower, upper)
+    scale = max(np.max(np.abs(b) / diag), np.max(np.abs(np.where(np.isfinite(upper), upper, 0))),
+                np.max(np.abs(np.where(np.isfinite(lower), lower, 0))), 1e-300)
+    prev = None
+    it = 0
+    for it in range(1, max_iterations + 1):
+        grad = A @ x + b
+        trial = x - grad / diag
+        at_up = trial > upper
+        at_lo = trial < lower
+        state = at_up.astype(np.int8) - at_lo.astype(np.int8)
+        if prev is not None and np.array_equal(state, prev):
+            break
+        prev = state
+        free = ~(at_up | at_lo)
+        x = np.where(at_up, upper, np.where(at_lo, lower, x))
+        if free.any():
+            xf = np.where(free, 0.0, x)
+            rhs = -(b + A @ xf)[free]
+            if tridiagonal:
+                x[free] = _solve_tridiagonal_subset(diag, sup, np.nonzero(free)[0], rhs)
+            else:
+                Aff = A[free][:, free].tocsc()
+                x[free] = spla.spsolve(Aff, rhs) if Aff.shape[0] > 1 else rhs / Aff[0, 0]
+    grad = A @ x + b
+    if grad_tol is not None:
+        err = _kkt_error(x, grad, lower, upper, np.ones_like(diag), 1.0)
+        converged = err <= grad_tol
+    else:
+        err = _kkt_error(x, grad, lower, upper, diag, scale)
+        converged = err <= tol
+    return BoxQPResult(x, grad, it, bool(converged), float(err))
+
+
+def _solve_tridiagonal_subset(diag, sup, idx, rhs):
+    """Solve A[idx][:, idx] x = rhs for a tridiagonal A given by its diagonal and superdiagonal."""
+    n = idx.size
+    if n == 1:
+        return rhs / diag[idx]
+    consecutive = idx[1:] == idx[:-1] + 1
+    off = np.where(consecutive, sup[np.minimum(idx[:-1], sup.size - 1)], 0.0)
+    ab = np.zeros((3, n))
+    ab[0, 1:] = off
+    ab[1] = diag[idx]
+    ab[2, :-1] = off
+    return sla.solve_banded((1, 1), ab, rhs, check_finite=False)
+
+
+def _kkt_error(x, grad, lower, upper, diag, scale) -> float:
+    """Largest scaled violation of: x in bounds, grad = 0 where free, sign conditions at bounds."""
+    viol_bounds = np.maximum(lower - x, 0) + np.maximum(x - upper, 0)
+    at_lo = np.isclose(x, lower, rtol=0, atol=1e-14 * scale) & np.isfinite(lower)
+    at_up = np.isclose(x, upper, rtol=0, atol=1e-14 * scale) & np.isfinite(upper)
+    g = grad / diag
+    viol_grad = np.where(at_lo, np.maximum(-g, 0), np.where(at_up, np.maximum(g, 0), np.abs(g)))
+    viol_grad = np.where(at_lo & at_up, 0.0, viol_grad)  # lower == upper: x is fixed
+    return float(np.max(viol_bounds + viol_grad) / scale)

@@ -1,0 +1,49 @@
+"""ParaView output of the finite-volume fields: one VTK image-data file per output time and a
+``.pvd`` collection that ParaView opens as a time series."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["FVParaView"]
+
+
+class FVParaView:
+    """Writes c, p, the cell-averaged solid velocity and its magnitude as cell data."""
+
+    def __init__(self, solver, out: Path):
+        self.folder = Path(out) / "fields"
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.entries: list[tuple[float, str]] = []
+        self.pvd = Path(out) / "fields.pvd"
+
+    def write(self, solver) -> None:
+        import pyvista
+
+        gr = solver.grid
+        img = pyvista.ImageData(dimensions=(gr.nx + 1, gr.ny + 1, 1), spacing=(gr.dx, gr.dy, 1.0))
+        uc, vc = solver.cell_velocity()
+        # VTK orders cells x fastest: transpose the (nx, ny) arrays
+        img.cell_data["c"] = solver.c.T.ravel()
+        img.cell_data["p_solid"] = solver.p.T.ravel()
+        vel = np.stack([uc.T.ravel(), vc.T.ravel(), np.zeros(gr.n_cells)], axis=1)
+        img.cell_data["u_solid"] = vel
+        img.cell_data["speed_solid"] = np.linalg.norm(vel, axis=1)
+        name = f"fields_{len(self.entries):05d}.vti"
+        img.save(str(self.folder / name))
+        self.entries.append((solver.t, f"fields/{name}"))
+        self._write_pvd()
+
+    def _write_pvd(self) -> None:
+        lines = ['<?xml version="1.0"?>',
+                 '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+                 "  <Collection>"]
+        lines += [f'    <DataSet timestep="{t:.6g}" group="" part="0" file="{f}"/>'
+                  for t, f in self.entries]
+        lines += ["  </Collection>", "</VTKFile>", ""]
+        self.pvd.write_text("\n".join(lines))
+
+    def close(self) -> None:
+        """Nothing stays open between writes; the collection is complete after every write."""

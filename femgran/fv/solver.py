@@ -1,0 +1,582 @@
+"""The finite-volume reference: the thesis's staggered-grid scheme (Appendix, §3.2) for one
+solid species, dry.
+
+One time step, as the thesis's steps (i)–(xi) with its set-valued parts solved as what they are:
+
+(i)   start from the previous step's fields;
+(iii) momentum predictor of the solids (implicit; Patankar hybrid convection–diffusion,
+      a_P = Σ a_nb + ρ°ΔV/Δt; gravity; the pressure of the last iterate; Patankar implicit
+      under-relaxation);
+      Mohr–Coulomb shear (thesis 2.20: |τ_ij| <= (1 − δ_ij) p tan φ, on the off-diagonal
+      components only) as bounded impulses between neighbouring velocity dofs and to the walls,
+      solved exactly as a box-constrained QP: it holds a static zone exactly and never reverses
+      a relative motion within a step (``numerics.fv.friction = "projection"``); or the thesis's
+      regularised sign s = x/√(x² + δ²) as an implicit diffusion coefficient
+      (``"regularised"``, δ = ``numerics.fv.sign_width``);
+(vi)  pressure correction of the solids where they are packed — the packing switch (2.19) as
+      the complementarity problem p >= 0 ⊥ (c* − c)/(c* Δt) ΔV + Σ_f A ω_f u_f >= 0 with donor
+      weights ω_f = c_upwind/c*, which matches the donor-cell transport of step (viii) so that
+      it cannot overfill a cell;
+(viii) donor-cell transport of the volume fraction with the corrected fluxes (conservative to
+      round-off);
+(xi)  steps (iii)–(vi) are repeated until the velocity changes by less than
+      ``numerics.fv.tol_velocity`` (1 mm/s) between iterations.
+
+The friction pressure is the packing pressure, or (``friction_pressure = "overburden"``, the
+default) the larger of it and the weight of the grains above, so that grains left unpacked by
+numerical diffusion on the bed still feel Coulomb friction — without it a dilute front sheet has
+p = 0, no friction, and slides to the far wall (measured by the FV prototype of issue 3).
+
+Solvers never print or open files: :meth:`FVSolver.step` returns a :class:`StepInfo`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from femgran.fv.grid import Grid, Links
+from femgran.fv.lcp import solve_box_qp
+from femgran.initial import initial_fractions
+from femgran.scene import Scene, SceneError
+
+__all__ = ["FVSolver", "StepInfo", "SolverDiverged", "check_supported"]
+
+#: Faces whose donor cell holds less than this fraction of c* carry no material; their velocity
+#: is reset to zero so that massless velocities cannot grow without bound.
+EMPTY = 1.0e-4
+#: A cell counts as packed (donor weight 1 into it) above this fraction of c*.
+PACKED = 0.99
+#: Density floor (fraction of γ c*) of face masses, so that empty faces fall freely.
+MASS_FLOOR = 1.0e-6
+#: Largest allowed overshoot of c above c* (relative) and undershoot below 0 before a run stops.
+BOUNDS_TOL = 2.0e-2
+#: Complementarity tolerances: relative velocity of a stuck link (m/s), and the relative change
+#: of a packed cell's volume fraction per step.
+FRICTION_TOL = 1.0e-8
+PACKING_TOL = 1.0e-10
+#: Allowed excess of kinetic energy over the potential energy released, as a fraction of M g h0.
+ENERGY_TOL = 2.0e-2
+
+
+class SolverDiverged(RuntimeError):
+    """A step produced non-finite fields, violated the bounds or failed to solve."""
+
+    def __init__(self, message: str, t: float, step: int, field_name: str, where=None):
+        self.t, self.step, self.field, self.where = t, step, field_name, where
+        loc = f" at {where}" if where is not None else ""
+        super().__init__(f"t = {t:.4g} s, step {step}: {field_name}{loc}: {message}")
+
+
+@dataclass
+class StepInfo:
+    """What one step did: iterations, solver counts, timings per phase (s)."""
+
+    iterations: int = 0
+    converged: bool = True
+    velocity_change: float = 0.0
+    lcp_iterations: int = 0
+    friction_iterations: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def check_supported(scene: Scene) -> None:
+    """Raise :class:`SceneError` for scene features the FV backend does not model (yet)."""
+    errors = []
+    if scene.geometry.slope > 0:
+        errors.append(
+            "geometry.slope: the fv backend's staggered grid is the rectangular channel; use"
+            " --backend fem for a sloped bed, or geometry.gravity_angle for rotated gravity"
+        )
+    if scene.physics.fluid != "none":
+        errors.append(
+            f"physics.fluid: {scene.physics.fluid!r} is not in the fv backend yet (dry scenes"
+            " only); use --set physics.fluid=none"
+        )
+    if scene.physics.collisions:
+        errors.append(
+            "physics.collisions: the collisional stress is not in the fv backend yet; use"
+            " --set physics.collisions=false"
+        )
+    if len(scene.species) != 1 or scene.initial.split_fraction is not None:
+        errors.append("species: the fv backend solves one solid species (binary: issue 6)")
+    if scene.physics.rheology != "coulomb":
+        errors.append("physics.rheology: the fv backend has constant Coulomb friction only")
+    if scene.physics.coulomb != "thesis":
+        errors.append(
+            f"physics.coulomb: the fv backend uses the thesis's component form, got"
+            f" {scene.physics.coulomb!r}; use --set physics.coulomb=thesis"
+        )
+    if errors:
+        raise SceneError(errors, scene.name)
+
+
+class FVSolver:
+    """The thesis's staggered finite-volume scheme for a dry monodisperse scene.
+
+    Attributes:
+        grid: the staggered grid.
+        c: volume fraction, (nx, ny).
+        u, v: face velocities (m/s), (nx + 1, ny) and (nx, ny + 1), walls zero.
+        p: packing pressure (Pa), (nx, ny).
+        t: simulated time (s); n: steps taken.
+    """
+
+    def __init__(self, scene: Scene):
+        check_supported(scene)
+        self.scene = scene
+        num = scene.numerics.fv
+        self.num = num
+        self.grid = Grid.for_channel(scene.geometry.length, scene.geometry.height, num.dx)
+        self.dt = num.dt
+        sp_ = scene.species[0]
+        self.gamma = sp_.density
+        self.c_star = sp_.packing
+        fr = scene.physics.friction
+        self.tan_phi = math.tan(math.radians(sp_.friction_angle)) if fr else 0.0
+        phi_w = scene.boundary.wall_friction_angle
+        phi_w = sp_.friction_angle if phi_w is None else phi_w
+        walls = scene.boundary.solid_wall
+        if walls == "no-slip":  # a wall link that always sticks
+            self.tan_phi_wall = math.inf
+        elif not fr or walls == "free-slip":
+            self.tan_phi_wall = 0.0
+        else:
+            self.tan_phi_wall = math.tan(math.radians(phi_w))
+        alpha = math.radians(scene.geometry.gravity_angle)
+        g = scene.physics.gravity
+        self.gx, self.gy = g * math.sin(alpha), -g * math.cos(alpha)
+        xc, yc = self.grid.cell_centres()
+        (self.c,) = initial_fractions(scene, xc, yc)
+        self.u = np.zeros((self.grid.nx + 1, self.grid.ny))
+        self.v = np.zeros((self.grid.nx, self.grid.ny + 1))
+        self.p = np.zeros((self.grid.nx, self.grid.ny))
+        self.t = 0.0
+        self.n = 0
+        self.mass0 = self.mass()
+
+    # ------------------------------------------------------------------------------------------
+    # Diagnostics of the state (pure functions of it)
+    def mass(self) -> float:
+        """Solid mass per metre of depth (kg/m)."""
+        return float(self.gamma * self.c.sum() * self.grid.cell_volume)
+
+    def column_height(self) -> np.ndarray:
+        """Deposit thickness h(x) = ∫ c dy / c* at the cell centres (m)."""
+        return self.c.sum(axis=1) * self.grid.dy / self.c_star
+
+    def kinetic_energy(self) -> float:
+        """Kinetic energy of the moving material per metre of depth (J/m), face masses by donor."""
+        gr = self.grid
+        ui, vi = self.u[1:-1, :], self.v[:, 1:-1]
+        mu = self.gamma * gr.upwind_u(self.c, ui) * gr.cell_volume
+        mv = self.gamma * gr.upwind_v(self.c, vi) * gr.cell_volume
+        return float(0.5 * (np.sum(mu * ui**2) + np.sum(mv * vi**2)))
+
+    def potential_energy(self) -> float:
+        """Potential energy −∫ ρ g·x dV per metre of depth (J/m), relative to the origin."""
+        xc, yc = self.grid.cell_centres()
+        rho = self.gamma * self.c
+        return float(-np.sum(rho * (self.gx * xc + self.gy * yc)) * self.grid.cell_volume)
+
+    def max_speed(self) -> float:
+        """Largest face speed where material moves (donor c above 1 % of c*) (m/s)."""
+        gr = self.grid
+        ui, vi = self.u[1:-1, :], self.v[:, 1:-1]
+        mu = gr.upwind_u(self.c, ui) > 0.01 * self.c_star
+        mv = gr.upwind_v(self.c, vi) > 0.01 * self.c_star
+        su = np.abs(ui[mu]).max() if mu.any() else 0.0
+        sv = np.abs(vi[mv]).max() if mv.any() else 0.0
+        return float(max(su, sv))
+
+    # -- the backend interface used by femgran.run ------------------------------------------
+    def species_names(self) -> list[str]:
+        """Names of the simulated species."""
+        return [self.scene.species[0].name]
+
+    def masses(self) -> list[float]:
+        """Mass of every simulated species (kg per metre of depth)."""
+        return [self.mass()]
+
+    def deposit_profile(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cell-centre x (m) and deposit thickness h(x) = ∫ c dy / c* (m)."""
+        return self.grid.xc, self.column_height()
+
+    def overshoot(self) -> float:
+        """Largest c − c* (≤ 0 when no cell is overfilled)."""
+        return float(self.c.max() - self.c_star)
+
+    def corner_pressure(self) -> float:
+        """Packing pressure in the bottom-left cell (Pa)."""
+        return float(self.p[0, 0])
+
+    def describe(self) -> dict:
+        """Run-contract metadata of the discretisation."""
+        gr = self.grid
+        return {
+            "cells": gr.n_cells,
+            "dofs": gr.n_cells * 2 + gr.n_u + gr.n_v,
+            "grid": [gr.nx, gr.ny],
+            "dx": gr.dx,
+            "friction": self.num.friction,
+        }
+
+    def paraview_writer(self, out):
+        """A writer of the cell fields as a ParaView time series (VTK image data + .pvd)."""
+        from femgran.fv.output import FVParaView
+
+        return FVParaView(self, out)
+
+    def cell_velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        """Face velocities averaged to cell centres (m/s), for output."""
+        return 0.5 * (self.u[1:, :] + self.u[:-1, :]), 0.5 * (self.v[:, 1:] + self.v[:, :-1])
+
+    # ------------------------------------------------------------------------------------------
+    def step(self) -> StepInfo:
+        """Advance one time step; raises :class:`SolverDiverged` on failure."""
+        gr, num, dt = self.grid, self.num, self.dt
+        info = StepInfo()
+        tim = info.timings
+        c_old = self.c
+        floor = MASS_FLOOR * self.gamma * self.c_star
+        m_u = np.maximum(self.gamma * gr.to_u(c_old), floor) * gr.cell_volume
+        m_v = np.maximum(self.gamma * gr.to_v(c_old), floor) * gr.cell_volume
+        u_old, v_old = self.u[1:-1, :].copy(), self.v[:, 1:-1].copy()
+        fluxes = self._mass_fluxes(c_old, u_old, v_old)
+        regularised = num.friction == "regularised"
+        projection = num.friction == "projection" and (self.tan_phi > 0 or self.tan_phi_wall > 0)
+        uk, vk, pk = u_old.copy(), v_old.copy(), self.p.copy()
+        p_load = self._friction_pressure(pk)
+        lam_u = lam_v = None
+        u0 = v0 = fric = None
+        for k in range(1, num.max_iterations + 1):
+            t0 = time.perf_counter()
+            if u0 is None or regularised:
+                # (iii) predictor without pressure; in the projection mode it is linear and
+                # computed once, in the regularised mode its friction conductances follow u^k
+                u0, v0, aPu, aPv = self._predict(m_u, m_v, u_old, v_old, uk, vk, fluxes, p_load)
+            t1 = time.perf_counter()
+            tim["predictor"] = tim.get("predictor", 0.0) + t1 - t0
+            # velocity per unit pressure difference, SIMPLEC's d = ΔV/(a_P − Σ a_nb) = ΔV Δt/m:
+            # exact for a uniform correction, where SIMPLE's ΔV/a_P under-corrects by the
+            # Courant number (a sliding block then decelerates 10–25 % too slowly)
+            du = gr.cell_volume * dt / m_u
+            dv = gr.cell_volume * dt / m_v
+            gpu = du * (gr.grad_u() @ pk.ravel()).reshape(uk.shape)
+            gpv = dv * (gr.grad_v() @ pk.ravel()).reshape(vk.shape)
+            us, vs = u0, v0
+            if projection:  # Coulomb shear for the current pressure field
+                if fric is None:
+                    fric = (_chain_operator(gr.links_u(), m_u), _chain_operator(gr.links_v(), m_v))
+                us, lam_u, it_u = self._project_friction(
+                    u0 - gpu, fric[0], gr.links_u(), p_load, lam_u)
+                vs, lam_v, it_v = self._project_friction(
+                    v0 - gpv, fric[1], gr.links_v(), p_load, lam_v)
+                us, vs = us + gpu, vs + gpv  # the friction impulse, without the pressure
+                info.friction_iterations += it_u + it_v
+            t2 = time.perf_counter()
+            tim["friction"] = tim.get("friction", 0.0) + t2 - t1
+            # (vi) the packing switch: pressure for the velocities with friction
+            p_new, lcp_it = self._pressure_lcp(us, vs, du, dv, uk, vk, pk)
+            info.lcp_iterations += lcp_it
+            un = us - du * (gr.grad_u() @ p_new.ravel()).reshape(uk.shape)
+            vn = vs - dv * (gr.grad_v() @ p_new.ravel()).reshape(vk.shape)
+            tim["pressure"] = tim.get("pressure", 0.0) + time.perf_counter() - t2
+            moving_u = gr.upwind_u(c_old, un) > EMPTY * self.c_star
+            moving_v = gr.upwind_v(c_old, vn) > EMPTY * self.c_star
+            change = max(
+                float(np.abs(un - uk)[moving_u].max(initial=0.0)),
+                float(np.abs(vn - vk)[moving_v].max(initial=0.0)),
+            )
+            uk, vk, pk = un, vn, p_new
+            p_load = p_load + num.relax_pressure * (self._friction_pressure(pk) - p_load)
+            info.iterations = k
+            info.velocity_change = change
+            if change < num.tol_velocity and k > 1:
+                break
+        else:
+            info.converged = False
+        # (viii) donor-cell transport with the corrected velocities
+        t3 = time.perf_counter()
+        uk = np.where(gr.upwind_u(c_old, uk) > EMPTY * self.c_star, uk, 0.0)
+        vk = np.where(gr.upwind_v(c_old, vk) > EMPTY * self.c_star, vk, 0.0)
+        flux_u = uk * gr.upwind_u(c_old, uk)
+        flux_v = vk * gr.upwind_v(c_old, vk)
+        c_new = c_old - dt / gr.cell_volume * gr.divergence(flux_u, flux_v)
+        tim["transport"] = time.perf_counter() - t3
+        self.t += dt
+        self.n += 1
+        self._check(c_new, uk, vk, pk)
+        self.c = c_new
+        self.u[1:-1, :], self.v[:, 1:-1] = uk, vk
+        self.p = pk
+        return info
+
+    def _predict(self, m_u, m_v, u_old, v_old, uk, vk, fluxes, p_load):
+        """Both momentum predictors without pressure (and without projected friction)."""
+        Au, bu, aPu = self._predictor_u(m_u, u_old, uk, fluxes, p_load)
+        Av, bv, aPv = self._predictor_v(m_v, v_old, vk, fluxes, p_load)
+        alpha = self.num.relax_velocity
+        if alpha < 1.0 and self.num.friction == "regularised":
+            bu = bu + (1.0 - alpha) / alpha * aPu * uk
+            bv = bv + (1.0 - alpha) / alpha * aPv * vk
+        u0 = spla.spsolve(Au.tocsc(), bu.ravel()).reshape(uk.shape)
+        v0 = spla.spsolve(Av.tocsc(), bv.ravel()).reshape(vk.shape)
+        return u0, v0, aPu, aPv
+
+    # ------------------------------------------------------------------------------------------
+    def _friction_pressure(self, p):
+        if self.num.friction_pressure == "packing":
+            return p
+        # overburden: weight of the grains above each cell centre (column sum from the top)
+        w = self.gamma * self.c * (-self.gy) * self.grid.dy
+        above = np.cumsum(w[:, ::-1], axis=1)[:, ::-1] - 0.5 * w
+        return np.maximum(p, above)
+
+    def _hybrid(self, F, D):
+        """Patankar's hybrid coefficients of a face with flux F (toward +) and conductance D."""
+        east = np.maximum.reduce([-F, D - 0.5 * F, np.zeros_like(F)])
+        west = np.maximum.reduce([F, D + 0.5 * F, np.zeros_like(F)])
+        return east, west
+
+    def _link_diffusion(self, vel, links: Links, p_fric, tan_phi, tan_phi_wall, shape):
+        """Regularised-sign Coulomb shear as link conductances (kg/s): τ = p tanφ S_δ(Δu)."""
+        flat = vel.ravel()
+        ua = flat[links.a]
+        ub = np.where(links.b >= 0, flat[np.maximum(links.b, 0)], 0.0)
+        p_link = self._link_load(p_fric, links)
+        tan = np.where(links.b >= 0, tan_phi, tan_phi_wall)
+        stiff = 1.0e6 * self.gamma * self.c_star * self.grid.cell_volume / self.dt
+        cond = np.where(np.isinf(tan), 0.0, tan) * p_link * links.area / np.sqrt(
+            (ua - ub) ** 2 + self.num.sign_width**2)
+        return np.where(np.isinf(tan), stiff, cond)  # a no-slip wall: a stiff link
+
+    def _mass_fluxes(self, c, u_int, v_int):
+        """Mass fluxes γ ĉ u (kg/m^2/s) through all scalar-cell faces, walls included (zero)."""
+        gr = self.grid
+        gu = np.zeros((gr.nx + 1, gr.ny))
+        gv = np.zeros((gr.nx, gr.ny + 1))
+        gu[1:-1, :] = self.gamma * gr.upwind_u(c, u_int) * u_int
+        gv[:, 1:-1] = self.gamma * gr.upwind_v(c, v_int) * v_int
+        return gu, gv
+
+    def _predictor_u(self, m, u_old, uk, fluxes, p_fric):
+        """Momentum predictor of u on its staggered control volumes (Patankar, A.2).
+
+        The convective fluxes through the control-volume faces are the means of the mass fluxes
+        of the two scalar faces they join, so that the face masses obey the same continuity as
+        the cells and a_P = Σ a_nb + ρ°ΔV/Δt keeps momentum of material entering empty faces.
+        """
+        gr = self.grid
+        gu, gv = fluxes
+        Fe = 0.5 * (gu[1:-1, :] + gu[2:, :]) * gr.dy
+        Fw = 0.5 * (gu[:-2, :] + gu[1:-1, :]) * gr.dy
+        Fn = 0.5 * (gv[:-1, 1:] + gv[1:, 1:]) * gr.dx
+        Fs = 0.5 * (gv[:-1, :-1] + gv[1:, :-1]) * gr.dx
+        zero = np.zeros_like(Fe)
+        aE, aW = self._hybrid(Fe, zero)[0], self._hybrid(Fw, zero)[1]
+        aN, aS = self._hybrid(Fn, zero)[0], self._hybrid(Fs, zero)[1]
+        extra = None
+        if self.num.friction == "regularised":
+            extra = self._link_diffusion(uk, gr.links_u(), p_fric, self.tan_phi,
+                                         self.tan_phi_wall, uk.shape)
+        b = m / self.dt * u_old + m * self.gx
+        return self._assemble(m, aE, aW, aN, aS, b, gr.links_u(), extra)
+
+    def _predictor_v(self, m, v_old, vk, fluxes, p_fric):
+        """Momentum predictor of v on its staggered control volumes (as :meth:`_predictor_u`)."""
+        gr = self.grid
+        gu, gv = fluxes
+        Fn = 0.5 * (gv[:, 1:-1] + gv[:, 2:]) * gr.dx
+        Fs = 0.5 * (gv[:, :-2] + gv[:, 1:-1]) * gr.dx
+        Fe = 0.5 * (gu[1:, :-1] + gu[1:, 1:]) * gr.dy
+        Fw = 0.5 * (gu[:-1, :-1] + gu[:-1, 1:]) * gr.dy
+        zero = np.zeros_like(Fe)
+        aE, aW = self._hybrid(Fe, zero)[0], self._hybrid(Fw, zero)[1]
+        aN, aS = self._hybrid(Fn, zero)[0], self._hybrid(Fs, zero)[1]
+        extra = None
+        if self.num.friction == "regularised":
+            extra = self._link_diffusion(vk, gr.links_v(), p_fric, self.tan_phi,
+                                         self.tan_phi_wall, vk.shape)
+        b = m / self.dt * v_old + m * self.gy
+        return self._assemble(m, aE, aW, aN, aS, b, gr.links_v(), extra)
+
+    def _assemble(self, m, aE, aW, aN, aS, b, links: Links, extra):
+        """Sparse matrix of a_P φ_P = Σ a_nb φ_nb + b (5-point, C order), with relaxation.
+
+        Returns the matrix (with Patankar's implicit under-relaxation a_P/α on the diagonal),
+        the pressure-free right-hand side b (the caller adds −ΔV ∂p and (1 − α)/α a_P φ^k) and
+        the unrelaxed a_P.
+
+        Neighbours beyond the dof block are walls: across the wall normal to the component they
+        are the fixed zero velocity (their coefficient stays in a_P), along the tangential walls
+        the caller has already dropped them (zero gradient).
+        """
+        nxf, nyf = m.shape
+        aP = m / self.dt + aE + aW + aN + aS  # Patankar: a_P = Σ a_nb + ρ°ΔV/Δt
+        n = nxf * nyf
+        idx = np.arange(n).reshape(nxf, nyf)
+        pairs = (
+            (aE[:-1, :], idx[:-1, :], idx[1:, :]),
+            (aW[1:, :], idx[1:, :], idx[:-1, :]),
+            (aN[:, :-1], idx[:, :-1], idx[:, 1:]),
+            (aS[:, 1:], idx[:, 1:], idx[:, :-1]),
+        )
+        rows = np.concatenate([idx.ravel()] + [r.ravel() for _, r, _ in pairs])
+        cols = np.concatenate([idx.ravel()] + [c.ravel() for _, _, c in pairs])
+        vals = np.concatenate([aP.ravel()] + [-a.ravel() for a, _, _ in pairs])
+        A = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+        if extra is not None:  # regularised Coulomb shear: implicit link conductances
+            A = A + links.C.T @ sp.diags(extra) @ links.C
+            aP = aP + (abs(links.C).T @ extra).reshape(aP.shape)
+        alpha = self.num.relax_velocity
+        if alpha < 1.0 and self.num.friction == "regularised":  # Patankar's implicit relaxation
+            A = A + sp.diags(((1.0 - alpha) / alpha * aP).ravel())
+        return A, b, aP
+
+    def _project_friction(self, vel, op, links: Links, p_fric, lam0):
+        """Coulomb shear as bounded link impulses: min ½λᵀCM⁻¹Cᵀλ + λᵀCu*, |λ| <= Λ."""
+        A, minv = op
+        p_link = self._link_load(p_fric, links)
+        tan = np.where(links.b >= 0, self.tan_phi, self.tan_phi_wall)
+        finite = np.where(np.isinf(tan), 0.0, tan)
+        bound = np.where(np.isinf(tan), np.inf, self.dt * finite * p_link * links.area)
+        if not np.any(bound > 0):
+            return vel, None, 0
+        flat = vel.ravel()
+        res = solve_box_qp(A, links.C @ flat, -bound, bound, x0=lam0, tridiagonal=True,
+                           grad_tol=FRICTION_TOL)
+        if not res.converged:
+            raise SolverDiverged(
+                f"friction projection did not converge (KKT error {res.kkt_error:.2e})",
+                self.t, self.n, "friction")
+        out = flat + minv * (links.C.T @ res.x)
+        return out.reshape(vel.shape), res.x, res.iterations
+
+    def _link_load(self, p_fric, links: Links) -> np.ndarray:
+        """Pressure (Pa) that loads each friction link, at the link's position.
+
+        Inner links sit on a cell corner line: the mean of their four cells. A bed link sits
+        half a cell below its cells' centres: their mean plus the weight of that half cell.
+        """
+        p = _link_pressure(p_fric, links)
+        if links is self.grid.links_u():
+            nxu, ny = self.grid.nx - 1, self.grid.ny
+            bed = np.arange(nxu) * (ny + 1)  # first link of every chain
+            w = self.gamma * self.c * (-self.gy) * self.grid.dy
+            p = p.copy()
+            p[bed] += 0.25 * (w[:-1, 0] + w[1:, 0])
+        return p
+
+    def _check_energy(self, c, u, v):
+        """Stop on energy growth: kinetic energy above the initial one plus the potential energy
+        released (gravity is the only source of work in a dry closed box)."""
+        if not hasattr(self, "_pe0"):
+            self._pe0 = self.potential_energy() + self.kinetic_energy()
+            self._scale = self.mass0 * abs(self.gy) * self.scene.h0 + self.kinetic_energy()
+        c_old, u_old, v_old = self.c, self.u[1:-1, :].copy(), self.v[:, 1:-1].copy()
+        self.c, self.u[1:-1, :], self.v[:, 1:-1] = c, u, v
+        try:
+            ke, released = self.kinetic_energy(), self._pe0 - self.potential_energy()
+        finally:
+            self.c, self.u[1:-1, :], self.v[:, 1:-1] = c_old, u_old, v_old
+        if ke > released + ENERGY_TOL * self._scale:
+            raise SolverDiverged(
+                f"energy growth: kinetic energy {ke:.4g} J/m exceeds the potential energy"
+                f" released {released:.4g} J/m", self.t, self.n, "u")
+
+    def _pressure_lcp(self, hat_u, hat_v, du, dv, uk, vk, pk):
+        """The packing switch: p >= 0 ⊥ (c* − c)ΔV/(c*Δt) + Σ_f A ω_f u_f(p) >= 0."""
+        gr = self.grid
+        # donor weights seen by each side of a face: the donor cell sees its exact outflow
+        # c_up/c*; the receiving cell sees c_up/c*, or 1 when it is packed, because a face
+        # falling onto a packed cell from an emptier one carries the upper half of that cell's
+        # weight, which its pressure must hold (p = ρ g Δy/2 at a top cell's centre). Inflow is
+        # then over-counted, never under-counted, so no cell can overfill.
+        c, cs = self.c, self.c_star
+        packed = (c >= PACKED * cs).astype(float)
+        wu_lo, wu_hi = _side_weights(c[:-1, :], c[1:, :], packed[:-1, :], packed[1:, :], uk, cs)
+        wv_lo, wv_hi = _side_weights(c[:, :-1], c[:, 1:], packed[:, :-1], packed[:, 1:], vk, cs)
+        (Du_lo, Du_hi), (Dv_lo, Dv_hi) = gr.div_u_sides(), gr.div_v_sides()
+        Gu, Gv = gr.grad_u(), gr.grad_v()
+        L = -(
+            (Du_lo @ sp.diags((wu_lo * du).ravel()) + Du_hi @ sp.diags((wu_hi * du).ravel())) @ Gu
+            + (Dv_lo @ sp.diags((wv_lo * dv).ravel()) + Dv_hi @ sp.diags((wv_hi * dv).ravel()))
+            @ Gv
+        )
+        L = L.tocsr()
+        r = (self.c_star - self.c) / (self.c_star * self.dt) * gr.cell_volume
+        q = (r.ravel() + Du_lo @ (wu_lo * hat_u).ravel() + Du_hi @ (wu_hi * hat_u).ravel()
+             + Dv_lo @ (wv_lo * hat_v).ravel() + Dv_hi @ (wv_hi * hat_v).ravel())
+        cand = L.diagonal() > 0
+        p = np.zeros(gr.n_cells)
+        if not cand.any():
+            return p.reshape(pk.shape), 0
+        Lc = L[cand][:, cand]
+        res = solve_box_qp(Lc, q[cand], np.zeros(cand.sum()), np.full(cand.sum(), np.inf),
+                           x0=pk.ravel()[cand],
+                           grad_tol=PACKING_TOL * gr.cell_volume / self.dt)
+        if not res.converged:
+            raise SolverDiverged(
+                f"packing complementarity did not converge (KKT error {res.kkt_error:.2e})",
+                self.t, self.n, "p")
+        p[cand] = res.x
+        return p.reshape(pk.shape), res.iterations
+
+    def _check(self, c, u, v, p):
+        gr = self.grid
+        self._check_energy(c, u, v)
+        for name, arr in (("c", c), ("u", u), ("v", v), ("p", p)):
+            if not np.all(np.isfinite(arr)):
+                bad = np.argwhere(~np.isfinite(arr))[0]
+                raise SolverDiverged("non-finite value", self.t, self.n, name, _where(gr, bad))
+        over = c.max() - self.c_star
+        if over > BOUNDS_TOL * self.c_star:
+            at = np.unravel_index(np.argmax(c), c.shape)
+            raise SolverDiverged(
+                f"volume fraction {c.max():.4f} above the packing c* = {self.c_star:g} beyond"
+                f" {BOUNDS_TOL:.0%}", self.t, self.n, "c", _where(gr, at))
+        if c.min() < -BOUNDS_TOL * self.c_star:
+            at = np.unravel_index(np.argmin(c), c.shape)
+            raise SolverDiverged(
+                f"negative volume fraction {c.min():.3g} (time step too large for the"
+                " donor-cell transport?)", self.t, self.n, "c", _where(gr, at))
+
+
+def _where(grid: Grid, idx) -> str:
+    i, j = int(idx[0]), int(idx[1])
+    return f"cell ({i}, {j}), x = {(i + 0.5) * grid.dx:.4f} m, y = {(j + 0.5) * grid.dy:.4f} m"
+
+
+def _side_weights(c_lo, c_hi, packed_lo, packed_hi, vel, c_star):
+    """Donor weights of each face as seen by its low-index and high-index cells."""
+    forward = vel >= 0.0  # the low-index cell is the donor
+    c_up = np.where(forward, c_lo, c_hi) / c_star
+    w_lo = np.where(forward, c_up, np.maximum(c_up, packed_lo))
+    w_hi = np.where(forward, np.maximum(c_up, packed_hi), c_up)
+    return w_lo, w_hi
+
+
+def _chain_operator(links: Links, mass: np.ndarray):
+    """C M⁻¹ Cᵀ of the friction links (tridiagonal in chain order) and M⁻¹.
+
+    A chain held by walls at both ends has one more link than dofs, so C M⁻¹ Cᵀ is singular
+    there (a uniform internal impulse moves nothing); a relative 1e-12 shift of the diagonal
+    picks the smallest such impulse and leaves the velocities unchanged.
+    """
+    minv = 1.0 / mass.ravel()
+    A = (links.C @ sp.diags(minv) @ links.C.T).tocsr()
+    return (A + sp.diags(1e-12 * A.diagonal())).tocsr(), minv
+
+
+def _link_pressure(p_fric: np.ndarray, links: Links) -> np.ndarray:
+    """Mean friction pressure of the (up to four) cells that load each link."""
+    flat = p_fric.ravel()
+    valid = links.cells >= 0
+    vals = np.where(valid, flat[np.maximum(links.cells, 0)], 0.0)
+    return vals.sum(axis=1) / np.maximum(valid.sum(axis=1), 1)
