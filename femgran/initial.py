@@ -3,8 +3,8 @@
 Both backends sample these functions, the FV scheme at its cell centres and the FEM scheme at the
 interpolation points of its volume-fraction space, so the two start from the same state.
 
-The column occupies ``x_start <= x <= x_start + x0`` and ``b(x) <= y <= b(x) + h0`` where b is
-the local bed height (zero on a flat channel; on a sloped channel the column is a layer of
+The column occupies ``x_start <= x <= x_start + x0`` and ``b(x) + y_start <= y <= b(x) +
+y_start + h0`` where b is the local bed height (``y_start`` lifts a cloud off the bed) (zero on a flat channel; on a sloped channel the column is a layer of
 thickness h0 that follows the inclined bed).
 
 - ``column``: one species at ``concentration`` × c (c: loose packing).
@@ -66,7 +66,7 @@ def initial_fractions(scene: Scene, x: np.ndarray, y: np.ndarray) -> list[np.nda
     x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
     ini = scene.initial
     b = bed_height(scene, x)
-    eta = (y - b) / scene.h0  # height above the bed in units of h0
+    eta = (y - b - ini.y_start) / scene.h0  # height above the column's base, in units of h0
     inside = (x >= ini.x_start) & (x <= ini.x_start + scene.x0) & (eta >= 0.0)
     c = scene.species[0].packing
     if ini.kind == "column":

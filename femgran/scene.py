@@ -110,6 +110,7 @@ class Initial:
     x0: float | None = rule(None, gt=0, unit="m", doc="column length (default by the a rule)")
     h0: float | None = rule(None, gt=0, unit="m", doc="column height (default a x0)")
     x_start: float = rule(0.0, ge=0, unit="m", doc="left edge of the column")
+    y_start: float = rule(0.0, ge=0, unit="m", doc="height of the column's base above the bed")
     concentration: float = rule(1.0, gt=0, le=1, doc="initial c as a fraction of c (1 = packed)")
     h1: float = rule(0.0, ge=0, le=1, doc="layered: small-grain height / h0 (table 3.3)")
     h2: float = rule(1.0, ge=0, le=1, doc="layered: large-grain height / h0 (table 3.3)")
@@ -455,9 +456,10 @@ def _check_consistency(s: Scene, errors: list[str]) -> None:
         )
     rise = geo.slope_length * math.tan(math.radians(geo.slope))
     top = geo.height + (rise if geo.slope > 0 else 0.0)
-    if s.h0 >= top:
+    if ini.y_start + s.h0 >= top:
         errors.append(
-            f"initial.h0: the column height must be < the channel top {top:g} m, got {s.h0:g}"
+            f"initial.h0: the column top y_start + h0 = {ini.y_start + s.h0:g} m must be below"
+            f" the channel top {top:g} m"
         )
     if ini.kind in ("layered", "mixture"):
         if len(s.species) != 2:

@@ -47,8 +47,8 @@ from femgran.scene import Scene, SceneError
 
 __all__ = ["FVSolver", "StepInfo", "SolverDiverged", "check_supported"]
 
-#: Faces whose donor cell holds less than this fraction of c* carry no material; their velocity
-#: is reset to zero so that massless velocities cannot grow without bound.
+#: Faces whose two cells hold on average less than this fraction of c* carry no material; their
+#: velocity is reset to zero so that massless velocities cannot grow without bound.
 EMPTY = 1.0e-4
 #: A cell counts as packed (donor weight 1 into it) above this fraction of c*.
 PACKED = 0.99
@@ -303,8 +303,11 @@ class FVSolver:
             info.converged = False
         # (viii) donor-cell transport with the corrected velocities
         t3 = time.perf_counter()
-        uk = np.where(gr.upwind_u(c_old, uk) > EMPTY * self.c_star, uk, 0.0)
-        vk = np.where(gr.upwind_v(c_old, vk) > EMPTY * self.c_star, vk, 0.0)
+        # faces with (almost) no material on either side carry no momentum: reset them, or
+        # massless velocities grow without bound; a face with material on one side only keeps
+        # its velocity (the top half of a falling top cell moves with it)
+        uk = np.where(gr.to_u(c_old) > EMPTY * self.c_star, uk, 0.0)
+        vk = np.where(gr.to_v(c_old) > EMPTY * self.c_star, vk, 0.0)
         flux_u = uk * gr.upwind_u(c_old, uk)
         flux_v = vk * gr.upwind_v(c_old, vk)
         c_new = c_old - dt / gr.cell_volume * gr.divergence(flux_u, flux_v)
