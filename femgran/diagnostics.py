@@ -25,21 +25,23 @@ FRONT_THRESHOLD = 0.01
 
 
 def front_position(x: np.ndarray, h: np.ndarray, threshold: float) -> float:
-    """Furthest x (m) of the deposit where its thickness h (m) reaches ``threshold`` (m).
+    """Furthest x (m) where the deposit thickness h (m) reaches ``threshold`` (m).
 
-    The samples are bin averages at uniformly spaced bin centres ``x`` (cell columns). The front
-    lies in the last bin k with h_k >= threshold, at the fraction min(1, h_k/h_(k−1)) of that bin
-    — so a column whose edge is a bin edge has its front exactly there, and a thinning tongue
-    advances continuously rather than bin by bin.
+    Linear interpolation of h between the samples (cell-column centres) around the last one
+    above the threshold, so that a thinning tongue advances continuously and the front speed
+    dx_F/dt has no jumps of a cell. A sharp edge (the initial column) is thereby placed up to
+    half a sample spacing beyond the true edge; deposits taper over several cells, where the
+    interpolated crossing is the threshold's position.
     """
     above = np.nonzero(h >= threshold)[0]
     if above.size == 0:
         return float(x[0])
     k = int(above[-1])
-    width = float(x[1] - x[0]) if x.size > 1 else 0.0
-    ref = h[k - 1] if k > 0 else h[k]
-    frac = min(1.0, float(h[k] / ref)) if ref > 0 else 1.0
-    return float(x[k] - 0.5 * width + frac * width)
+    if k + 1 >= x.size:
+        return float(x[-1])
+    h0, h1 = h[k], h[k + 1]
+    frac = (h0 - threshold) / (h0 - h1) if h0 > h1 else 0.0
+    return float(x[k] + frac * (x[k + 1] - x[k]))
 
 
 def front_speed_max(t: np.ndarray, x_front: np.ndarray) -> float:

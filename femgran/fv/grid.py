@@ -30,6 +30,7 @@ class Links:
     C: sp.csr_matrix
     cells: np.ndarray  # (n_links, 4) cells whose mean pressure loads the link (-1 = none)
     area: float  # m, length of the link's face in 2-D
+    mean: sp.csr_matrix  # (n_links, n_cells): the mean over a link's loading cells
 
 
 @dataclass(frozen=True)
@@ -195,7 +196,8 @@ class Grid:
             axis=2,
         )
         # the bed link is loaded by the bottom cells, the lid link by the top cells
-        return _links(a.ravel(), b.ravel(), cells.reshape(-1, 4), nxu * ny, self.dx)
+        return _links(a.ravel(), b.ravel(), cells.reshape(-1, 4), nxu * ny, self.dx,
+                      self.n_cells)
 
     def _build_links_v(self) -> Links:
         # chains along each v row, in order: left-wall link, the nx − 1 inner links, right wall
@@ -219,16 +221,21 @@ class Grid:
             ],
             axis=2,
         )
-        return _links(a.ravel(), b.ravel(), cells.reshape(-1, 4), nx * nyv, self.dy)
+        return _links(a.ravel(), b.ravel(), cells.reshape(-1, 4), nx * nyv, self.dy,
+                      self.n_cells)
 
 
-def _links(a, b, cells, n_dofs, area) -> Links:
+def _links(a, b, cells, n_dofs, area, n_cells) -> Links:
     n = a.shape[0]
+    valid = cells >= 0
+    weight = (valid / np.maximum(valid.sum(axis=1, keepdims=True), 1))[valid]
+    rows_m = np.repeat(np.arange(n), 4).reshape(n, 4)[valid]
+    mean = sp.csr_matrix((weight, (rows_m, cells[valid])), shape=(n, n_cells))
     rows = np.concatenate([np.arange(n), np.arange(n)[b >= 0]])
     cols = np.concatenate([a, b[b >= 0]])
     vals = np.concatenate([np.ones(n), -np.ones(int((b >= 0).sum()))])
     C = sp.csr_matrix((vals, (rows, cols)), shape=(n, n_dofs))
-    return Links(a=a, b=b, C=C, cells=cells, area=area)
+    return Links(a=a, b=b, C=C, cells=cells, area=area, mean=mean)
 
 
 def _split_sides(div: sp.csr_matrix, n_faces: int, _stride: int, _unused: int):

@@ -54,6 +54,7 @@ def solve_box_qp(
     tol: float = 1e-10,
     tridiagonal: bool = False,
     grad_tol: float | None = None,
+    cache: dict | None = None,
 ) -> BoxQPResult:
     """Minimise ½ xᵀAx + bᵀx subject to lower <= x <= upper (A symmetric positive definite).
 
@@ -73,6 +74,9 @@ def solve_box_qp(
         grad_tol: absolute tolerance on the gradient A x + b where it should vanish or keep its
             sign (a physical quantity: a relative velocity, a volume rate); when given it
             replaces the scaled test ``tol``.
+        cache: a dict kept by the caller between calls: the sparse factorisation of the last
+            free-set matrix is reused when the matrix and the free set are unchanged (the
+            common case near convergence of an outer iteration).
 
     Returns:
         A :class:`BoxQPResult`.
@@ -83,7 +87,7 @@ def solve_box_qp(
         return BoxQPResult(np.zeros(0), np.zeros(0), 0, True, 0.0)
     diag = A.diagonal().copy()
     sup = A.diagonal(1) if tridiagonal else None
-    diag[diag <= 0] = 1.0
+    diag[~(diag > 1e-300)] = 1.0
     x = np.clip(np.zeros(n) if x0 is None else x0.astype(float), lower, upper)
     scale = max(np.max(np.abs(b) / diag), np.max(np.abs(np.where(np.isfinite(upper), upper, 0))),
                 np.max(np.abs(np.where(np.isfinite(lower), lower, 0))), 1e-300)
@@ -106,8 +110,7 @@ def solve_box_qp(
             if tridiagonal:
                 x[free] = _solve_tridiagonal_subset(diag, sup, np.nonzero(free)[0], rhs)
             else:
-                Aff = A[free][:, free].tocsc()
-                x[free] = spla.spsolve(Aff, rhs) if Aff.shape[0] > 1 else rhs / Aff[0, 0]
+                x[free] = _sparse_free_solve(A, free, rhs, cache)
     grad = A @ x + b
     if grad_tol is not None:
         err = _kkt_error(x, grad, lower, upper, np.ones_like(diag), 1.0)
@@ -116,6 +119,21 @@ def solve_box_qp(
         err = _kkt_error(x, grad, lower, upper, diag, scale)
         converged = err <= tol
     return BoxQPResult(x, grad, it, bool(converged), float(err))
+
+
+def _sparse_free_solve(A, free, rhs, cache):
+    """Solve A[free][:, free] x = rhs with SuperLU, reusing the factorisation from ``cache``."""
+    if free.sum() == 1:
+        return rhs / A[free][:, free].toarray()[0, 0]
+    key = None
+    if cache is not None:
+        key = (hash(free.tobytes()), hash(A.data.tobytes()), hash(A.indices.tobytes()))
+        if cache.get("key") == key:
+            return cache["lu"].solve(rhs)
+    lu = spla.splu(A[free][:, free].tocsc())
+    if cache is not None:
+        cache["key"], cache["lu"] = key, lu
+    return lu.solve(rhs)
 
 
 def _solve_tridiagonal_subset(diag, sup, idx, rhs):

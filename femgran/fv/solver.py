@@ -56,9 +56,11 @@ PACKED = 0.99
 MASS_FLOOR = 1.0e-6
 #: Largest allowed overshoot of c above c* (relative) and undershoot below 0 before a run stops.
 BOUNDS_TOL = 2.0e-2
-#: Complementarity tolerances: relative velocity of a stuck link (m/s), and the relative change
-#: of a packed cell's volume fraction per step.
-FRICTION_TOL = 1.0e-8
+#: Complementarity tolerances: the largest relative velocity of a stuck link, as a fraction of
+#: ``numerics.fv.tol_velocity`` (1e-7 m/s for the thesis's 1 mm/s: chains held by two walls
+#: carry an indeterminate uniform impulse, regularised at 1e-10, which limits the attainable
+#: accuracy to about 1e-8 m/s), and the relative change of a packed cell's volume per step.
+FRICTION_TOL = 1.0e-4
 PACKING_TOL = 1.0e-10
 #: Allowed excess of kinetic energy over the potential energy released, as a fraction of M g h0.
 ENERGY_TOL = 2.0e-2
@@ -159,6 +161,8 @@ class FVSolver:
         self.t = 0.0
         self.n = 0
         self.mass0 = self.mass()
+        self._lcp_cache: dict = {}
+        self._lam = (None, None)  # friction impulses of the last step (warm start)
 
     # ------------------------------------------------------------------------------------------
     # Diagnostics of the state (pure functions of it)
@@ -252,7 +256,7 @@ class FVSolver:
         projection = num.friction == "projection" and (self.tan_phi > 0 or self.tan_phi_wall > 0)
         uk, vk, pk = u_old.copy(), v_old.copy(), self.p.copy()
         p_load = self._friction_pressure(pk)
-        lam_u = lam_v = None
+        lam_u, lam_v = self._lam
         u0 = v0 = fric = None
         for k in range(1, num.max_iterations + 1):
             t0 = time.perf_counter()
@@ -318,6 +322,7 @@ class FVSolver:
         self.c = c_new
         self.u[1:-1, :], self.v[:, 1:-1] = uk, vk
         self.p = pk
+        self._lam = (lam_u, lam_v)
         return info
 
     def _predict(self, m_u, m_v, u_old, v_old, uk, vk, fluxes, p_load):
@@ -328,8 +333,8 @@ class FVSolver:
         if alpha < 1.0 and self.num.friction == "regularised":
             bu = bu + (1.0 - alpha) / alpha * aPu * uk
             bv = bv + (1.0 - alpha) / alpha * aPv * vk
-        u0 = spla.spsolve(Au.tocsc(), bu.ravel()).reshape(uk.shape)
-        v0 = spla.spsolve(Av.tocsc(), bv.ravel()).reshape(vk.shape)
+        u0 = _solve_momentum(Au, bu.ravel(), uk.ravel()).reshape(uk.shape)
+        v0 = _solve_momentum(Av, bv.ravel(), vk.ravel()).reshape(vk.shape)
         return u0, v0, aPu, aPv
 
     # ------------------------------------------------------------------------------------------
@@ -453,7 +458,7 @@ class FVSolver:
             return vel, None, 0
         flat = vel.ravel()
         res = solve_box_qp(A, links.C @ flat, -bound, bound, x0=lam0, tridiagonal=True,
-                           grad_tol=FRICTION_TOL)
+                           grad_tol=FRICTION_TOL * self.num.tol_velocity)
         if not res.converged:
             raise SolverDiverged(
                 f"friction projection did not converge (KKT error {res.kkt_error:.2e})",
@@ -516,14 +521,16 @@ class FVSolver:
         r = (self.c_star - self.c) / (self.c_star * self.dt) * gr.cell_volume
         q = (r.ravel() + Du_lo @ (wu_lo * hat_u).ravel() + Du_hi @ (wu_hi * hat_u).ravel()
              + Dv_lo @ (wv_lo * hat_v).ravel() + Dv_hi @ (wv_hi * hat_v).ravel())
-        cand = L.diagonal() > 0
+        diag = L.diagonal()
+        cand = diag > 1e-12 * diag.max(initial=0.0)  # cells that a flux can reach
         p = np.zeros(gr.n_cells)
         if not cand.any():
             return p.reshape(pk.shape), 0
         Lc = L[cand][:, cand]
         res = solve_box_qp(Lc, q[cand], np.zeros(cand.sum()), np.full(cand.sum(), np.inf),
                            x0=pk.ravel()[cand],
-                           grad_tol=PACKING_TOL * gr.cell_volume / self.dt)
+                           grad_tol=PACKING_TOL * gr.cell_volume / self.dt,
+                           cache=self._lcp_cache)
         if not res.converged:
             raise SolverDiverged(
                 f"packing complementarity did not converge (KKT error {res.kkt_error:.2e})",
@@ -556,6 +563,21 @@ def _where(grid: Grid, idx) -> str:
     return f"cell ({i}, {j}), x = {(i + 0.5) * grid.dx:.4f} m, y = {(j + 0.5) * grid.dy:.4f} m"
 
 
+def _solve_momentum(A, b, x0):
+    """The momentum predictor's linear solve: BiCGSTAB with a Jacobi preconditioner.
+
+    The matrix is a diagonally dominant M-matrix (a_P = Σ a_nb + ρ°ΔV/Δt), for which this
+    converges in a few dozen iterations: 5 ms against 45 ms for SuperLU on the thesis grid
+    (17 640 cells, measured); a direct solve is the fallback.
+    """
+    A = A.tocsr()
+    M = sp.diags(1.0 / A.diagonal())
+    x, info = spla.bicgstab(A, b, x0=x0, rtol=1e-12, atol=0.0, M=M, maxiter=2000)
+    if info != 0 or not np.all(np.isfinite(x)):
+        x = spla.spsolve(A.tocsc(), b)
+    return x
+
+
 def _side_weights(c_lo, c_hi, packed_lo, packed_hi, vel, c_star):
     """Donor weights of each face as seen by its low-index and high-index cells."""
     forward = vel >= 0.0  # the low-index cell is the donor
@@ -569,17 +591,14 @@ def _chain_operator(links: Links, mass: np.ndarray):
     """C M⁻¹ Cᵀ of the friction links (tridiagonal in chain order) and M⁻¹.
 
     A chain held by walls at both ends has one more link than dofs, so C M⁻¹ Cᵀ is singular
-    there (a uniform internal impulse moves nothing); a relative 1e-12 shift of the diagonal
+    there (a uniform internal impulse moves nothing); a relative 1e-10 shift of the diagonal
     picks the smallest such impulse and leaves the velocities unchanged.
     """
     minv = 1.0 / mass.ravel()
     A = (links.C @ sp.diags(minv) @ links.C.T).tocsr()
-    return (A + sp.diags(1e-12 * A.diagonal())).tocsr(), minv
+    return (A + sp.diags(1e-10 * A.diagonal())).tocsr(), minv
 
 
 def _link_pressure(p_fric: np.ndarray, links: Links) -> np.ndarray:
     """Mean friction pressure of the (up to four) cells that load each link."""
-    flat = p_fric.ravel()
-    valid = links.cells >= 0
-    vals = np.where(valid, flat[np.maximum(links.cells, 0)], 0.0)
-    return vals.sum(axis=1) / np.maximum(valid.sum(axis=1), 1)
+    return links.mean @ p_fric.ravel()

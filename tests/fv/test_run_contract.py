@@ -48,7 +48,7 @@ def test_completed_run_writes_the_contract_files(completed):
     for col in ("t", "x_front", "max_speed", "kinetic_energy", "mass_drift", "c_overshoot",
                 "wall_height", "p_corner", "mass_beads-3mm"):
         assert col in rows[0]
-    assert float(rows[0]["x_front"]) == pytest.approx(0.1, abs=1e-12)
+    assert 0.1 <= float(rows[0]["x_front"]) <= 0.1 + 0.02 / 2  # a sharp edge: half a cell
     with open(out / "profiles.csv") as fh:
         prof = list(csv.DictReader(fh))
     assert {r["t"] for r in prof} == {"0.1"}

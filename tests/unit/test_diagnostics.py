@@ -11,28 +11,34 @@ def bins(n=100, length=1.0):
     return (np.arange(n) + 0.5) * dx, dx
 
 
-def test_front_of_a_rectangular_column_is_its_edge():
+def test_front_of_a_sharp_edge_is_within_half_a_bin():
     x, dx = bins()
     h = np.where(x < 0.3, 0.2, 0.0)
-    assert front_position(x, h, 0.002) == pytest.approx(0.3, abs=1e-12)
+    xf = front_position(x, h, 0.002)
+    assert 0.3 <= xf <= 0.3 + dx / 2
+    assert xf == pytest.approx(x[29] + dx * (0.2 - 0.002) / 0.2)
 
 
-def test_front_moves_continuously_through_a_partly_filled_bin():
+def test_front_of_a_linear_tongue_is_the_threshold_crossing():
+    x, _ = bins()
+    h = np.clip(0.1 * (0.6 - x), 0, None)  # h = 0.002 at x = 0.58
+    assert front_position(x, h, 0.002) == pytest.approx(0.58, abs=1e-12)
+
+
+def test_front_moves_continuously_and_forward_as_a_tongue_fills():
     x, dx = bins()
     positions = []
-    for fill in np.linspace(0.1, 1.0, 10):
-        h = np.where(x < 0.3, 0.2, 0.0)
-        h[30] = 0.2 * fill
+    for fill in np.linspace(0.0, 1.0, 11):
+        h = np.clip(0.1 * (0.6 - x), 0, None) * (0.5 + 0.5 * fill)
         positions.append(front_position(x, h, 0.002))
-    assert np.all(np.diff(positions) > 0)
-    assert positions[-1] == pytest.approx(0.31, abs=1e-12)
-    assert positions[0] == pytest.approx(0.30 + 0.1 * dx, abs=1e-12)
+    steps = np.diff(positions)
+    assert np.all(steps > 0) and steps.max() < dx
 
 
 def test_front_of_nothing_and_of_a_full_channel():
     x, _ = bins()
     assert front_position(x, np.zeros_like(x), 0.002) == x[0]
-    assert front_position(x, np.full_like(x, 0.1), 0.002) == pytest.approx(1.0)
+    assert front_position(x, np.full_like(x, 0.1), 0.002) == pytest.approx(x[-1])
 
 
 def test_front_speed_is_the_largest_forward_rate():
