@@ -52,7 +52,11 @@ def front_speed_max(t: np.ndarray, x_front: np.ndarray) -> float:
     """
     if len(t) < 2:
         return 0.0
-    dxdt = np.diff(x_front) / np.diff(t)
+    dt = np.diff(t)
+    ok = dt > 0  # a diverged run records its last state twice
+    if not ok.any():
+        return 0.0
+    dxdt = np.diff(x_front)[ok] / dt[ok]
     return float(max(dxdt.max(), 0.0))
 
 

@@ -44,6 +44,13 @@ def _fv(scene: Scene):
     return FVSolver(scene)
 
 
+@register_backend("fem")
+def _fem(scene: Scene):
+    from femgran.fem.solver import FEMSolver
+
+    return FEMSolver(scene)
+
+
 @dataclass
 class RunResult:
     """What a run produced: the run-contract summary and the diagnostic time series."""
@@ -136,7 +143,7 @@ def run(
     interval = tm.output_interval
     next_out = interval
     timings: dict[str, float] = {}
-    iters = lcp = fric = 0
+    iters = lcp = fric = substeps = 0
     not_converged = 0
     peak_speed = 0.0
     rest_count = 0
@@ -148,6 +155,7 @@ def run(
             iters += info.iterations
             lcp += info.lcp_iterations
             fric += info.friction_iterations
+            substeps += getattr(info, "substeps", 1)
             not_converged += 0 if info.converged else 1
             for k, v in info.timings.items():
                 timings[k] = timings.get(k, 0.0) + v
@@ -192,6 +200,7 @@ def run(
         "lcp_iterations_mean": lcp / max(solver.n, 1),
         "friction_iterations_mean": fric / max(solver.n, 1),
         "steps_not_converged": not_converged,
+        "substeps": substeps,
         **summarise(scene, series),
     }
     summary["species"] = [

@@ -177,6 +177,9 @@ class NumericsFV:
     relax_pressure: float = rule(1.0, gt=0, le=1, doc="under-relaxation of the friction load")
     sign_width: float = rule(1.0e-3, gt=0, unit="m/s", doc="width of the regularised sign")
     friction: str = rule("projection", choices=FV_FRICTION, doc="Coulomb sign treatment")
+    max_halvings: int = rule(
+        6, ge=0, le=12, doc="halvings of a step whose transport Courant number exceeds 1"
+    )
     friction_pressure: str = rule(
         "overburden", choices=FRICTION_PRESSURES, doc="pressure that loads Coulomb friction"
     )

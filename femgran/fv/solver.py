@@ -66,6 +66,21 @@ PACKING_TOL = 1.0e-10
 ENERGY_TOL = 2.0e-2
 
 
+class _CourantExceeded(Exception):
+    def __init__(self, courant: float, cell):
+        self.courant, self.cell = courant, cell
+
+
+def _outflow_courant(grid, u, v, dt):
+    """Δt/ΔV Σ_out A |u_f| per cell: the fraction of a cell's content its outflow takes."""
+    out = np.zeros((grid.nx, grid.ny))
+    out[:-1, :] += np.maximum(u, 0) * grid.dy
+    out[1:, :] += np.maximum(-u, 0) * grid.dy
+    out[:, :-1] += np.maximum(v, 0) * grid.dx
+    out[:, 1:] += np.maximum(-v, 0) * grid.dx
+    return dt / grid.cell_volume * out
+
+
 class SolverDiverged(RuntimeError):
     """A step produced non-finite fields, violated the bounds or failed to solve."""
 
@@ -85,6 +100,7 @@ class StepInfo:
     lcp_iterations: int = 0
     friction_iterations: int = 0
     timings: dict[str, float] = field(default_factory=dict)
+    substeps: int = 1
 
 
 def check_supported(scene: Scene) -> None:
@@ -99,11 +115,6 @@ def check_supported(scene: Scene) -> None:
         errors.append(
             f"physics.fluid: {scene.physics.fluid!r} is not in the fv backend yet (dry scenes"
             " only); use --set physics.fluid=none"
-        )
-    if scene.physics.collisions:
-        errors.append(
-            "physics.collisions: the collisional stress is not in the fv backend yet; use"
-            " --set physics.collisions=false"
         )
     if len(scene.species) != 1 or scene.initial.split_fraction is not None:
         errors.append("species: the fv backend solves one solid species (binary: issue 6)")
@@ -136,6 +147,7 @@ class FVSolver:
         self.num = num
         self.grid = Grid.for_channel(scene.geometry.length, scene.geometry.height, num.dx)
         self.dt = num.dt
+        self._h = num.dt
         sp_ = scene.species[0]
         self.gamma = sp_.density
         self.c_star = sp_.packing
@@ -242,8 +254,44 @@ class FVSolver:
 
     # ------------------------------------------------------------------------------------------
     def step(self) -> StepInfo:
-        """Advance one time step; raises :class:`SolverDiverged` on failure."""
-        gr, num, dt = self.grid, self.num, self.dt
+        """Advance one time step Δt; raises :class:`SolverDiverged` on failure.
+
+        When the corrected velocities would empty a cell faster than the explicit donor-cell
+        transport allows (outflow Courant number above 1, which would make c negative), the step
+        is redone as two half steps, recursively ``numerics.fv.max_halvings`` times (0: never;
+        the run then stops with the Courant number in the message).
+        """
+        return self._advance(self.dt, 0)
+
+    def _advance(self, dt: float, level: int) -> StepInfo:
+        state = (self.c, self.u.copy(), self.v.copy(), self.p, self._lam, self.t, self.n)
+        try:
+            return self._step(dt)
+        except _CourantExceeded as exc:
+            if level >= self.num.max_halvings:
+                raise SolverDiverged(
+                    f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
+                    self.t, self.n, "c", _where(self.grid, exc.cell)) from None
+            self.c, self.u, self.v, self.p, self._lam, self.t, self.n = state
+            first = self._advance(0.5 * dt, level + 1)
+            n = self.n
+            second = self._advance(0.5 * dt, level + 1)
+            self.n = n  # one step of the caller's Δt
+            merged = StepInfo(
+                iterations=first.iterations + second.iterations,
+                converged=first.converged and second.converged,
+                velocity_change=max(first.velocity_change, second.velocity_change),
+                lcp_iterations=first.lcp_iterations + second.lcp_iterations,
+                friction_iterations=first.friction_iterations + second.friction_iterations,
+                timings={k: first.timings.get(k, 0) + second.timings.get(k, 0)
+                         for k in set(first.timings) | set(second.timings)},
+                substeps=first.substeps + second.substeps,
+            )
+            return merged
+
+    def _step(self, dt: float) -> StepInfo:
+        gr, num = self.grid, self.num
+        self._h = dt  # the (sub)step the internals use
         info = StepInfo()
         tim = info.timings
         c_old = self.c
@@ -252,6 +300,7 @@ class FVSolver:
         m_v = np.maximum(self.gamma * gr.to_v(c_old), floor) * gr.cell_volume
         u_old, v_old = self.u[1:-1, :].copy(), self.v[:, 1:-1].copy()
         fluxes = self._mass_fluxes(c_old, u_old, v_old)
+        coll = self._collisional(c_old) if self.scene.physics.collisions else None
         regularised = num.friction == "regularised"
         projection = num.friction == "projection" and (self.tan_phi > 0 or self.tan_phi_wall > 0)
         uk, vk, pk = u_old.copy(), v_old.copy(), self.p.copy()
@@ -263,7 +312,8 @@ class FVSolver:
             if u0 is None or regularised:
                 # (iii) predictor without pressure; in the projection mode it is linear and
                 # computed once, in the regularised mode its friction conductances follow u^k
-                u0, v0, aPu, aPv = self._predict(m_u, m_v, u_old, v_old, uk, vk, fluxes, p_load)
+                u0, v0, aPu, aPv = self._predict(m_u, m_v, u_old, v_old, uk, vk, fluxes, p_load,
+                                                 coll)
             t1 = time.perf_counter()
             tim["predictor"] = tim.get("predictor", 0.0) + t1 - t0
             # velocity per unit pressure difference, SIMPLEC's d = ΔV/(a_P − Σ a_nb) = ΔV Δt/m:
@@ -314,21 +364,26 @@ class FVSolver:
         vk = np.where(gr.to_v(c_old) > EMPTY * self.c_star, vk, 0.0)
         flux_u = uk * gr.upwind_u(c_old, uk)
         flux_v = vk * gr.upwind_v(c_old, vk)
+        courant = np.where(c_old > 0, _outflow_courant(gr, uk, vk, dt), 0.0)
+        if courant.max() > 1.0 + 1e-9:
+            at = np.unravel_index(np.argmax(courant), courant.shape)
+            raise _CourantExceeded(float(courant.max()), at)
         c_new = c_old - dt / gr.cell_volume * gr.divergence(flux_u, flux_v)
         tim["transport"] = time.perf_counter() - t3
         self.t += dt
         self.n += 1
         self._check(c_new, uk, vk, pk)
+        info.substeps = 1
         self.c = c_new
         self.u[1:-1, :], self.v[:, 1:-1] = uk, vk
         self.p = pk
         self._lam = (lam_u, lam_v)
         return info
 
-    def _predict(self, m_u, m_v, u_old, v_old, uk, vk, fluxes, p_load):
+    def _predict(self, m_u, m_v, u_old, v_old, uk, vk, fluxes, p_load, coll=None):
         """Both momentum predictors without pressure (and without projected friction)."""
-        Au, bu, aPu = self._predictor_u(m_u, u_old, uk, fluxes, p_load)
-        Av, bv, aPv = self._predictor_v(m_v, v_old, vk, fluxes, p_load)
+        Au, bu, aPu = self._predictor_u(m_u, u_old, uk, fluxes, p_load, coll)
+        Av, bv, aPv = self._predictor_v(m_v, v_old, vk, fluxes, p_load, coll)
         alpha = self.num.relax_velocity
         if alpha < 1.0 and self.num.friction == "regularised":
             bu = bu + (1.0 - alpha) / alpha * aPu * uk
@@ -359,10 +414,60 @@ class FVSolver:
         ub = np.where(links.b >= 0, flat[np.maximum(links.b, 0)], 0.0)
         p_link = self._link_load(p_fric, links)
         tan = np.where(links.b >= 0, tan_phi, tan_phi_wall)
-        stiff = 1.0e6 * self.gamma * self.c_star * self.grid.cell_volume / self.dt
+        stiff = 1.0e6 * self.gamma * self.c_star * self.grid.cell_volume / self._h
         cond = np.where(np.isinf(tan), 0.0, tan) * p_link * links.area / np.sqrt(
             (ua - ub) ** 2 + self.num.sign_width**2)
         return np.where(np.isinf(tan), stiff, cond)  # a no-slip wall: a stiff link
+
+    def _collisional(self, c):
+        """Kinetic-theory stress of the thesis (2.21–2.24) from the last step's velocities.
+
+        μ_c = γ d f_b(c, e) √T and p_c = γ f_a(c, e) T with T = (d γ̇)², at cell centres
+        (corners by the mean of four cells). The stress divergence ∂_j[μ_c(∂_j u_i + ∂_i u_j)]
+        is split: ∂_j(μ_c ∂_j u_i) implicit (Patankar conductances), ∂_j(μ_c ∂_i u_j) and
+        −∂_i p_c explicit, as Patankar's lagged sources.
+        """
+        from femgran.closures.kinetic import (
+            collisional_pressure,
+            collisional_viscosity,
+            granular_temperature,
+            shear_rate,
+        )
+
+        gr = self.grid
+        sp_ = self.scene.species[0]
+        u, v = self.u, self.v
+        uc, vc = self.cell_velocity()
+        grad = np.zeros((gr.nx, gr.ny, 2, 2))
+        grad[..., 0, 0] = (u[1:, :] - u[:-1, :]) / gr.dx
+        grad[..., 1, 1] = (v[:, 1:] - v[:, :-1]) / gr.dy
+        grad[..., 0, 1] = np.gradient(uc, gr.dy, axis=1)
+        grad[..., 1, 0] = np.gradient(vc, gr.dx, axis=0)
+        temp = granular_temperature(shear_rate(grad), sp_.diameter)
+        has = c > EMPTY * self.c_star
+        mu = np.where(has, collisional_viscosity(c, temp, sp_.diameter, sp_.density,
+                                                 sp_.restitution), 0.0)
+        pc = np.where(has, collisional_pressure(c, temp, sp_.density, sp_.restitution), 0.0)
+        pad = np.pad(mu, 1, mode="edge")
+        mu_corner = 0.25 * (pad[:-1, :-1] + pad[1:, :-1] + pad[:-1, 1:] + pad[1:, 1:])
+        # explicit sources per control volume (N/m): transposed viscous part and −∇p_c
+        dudx = grad[..., 0, 0]
+        dvdy = grad[..., 1, 1]
+        dvdx_c = np.zeros((gr.nx + 1, gr.ny + 1))  # ∂v/∂x at corners (walls: zero)
+        dvdx_c[1:-1, :] = (v[1:, :] - v[:-1, :]) / gr.dx
+        dudy_c = np.zeros((gr.nx + 1, gr.ny + 1))  # ∂u/∂y at corners
+        dudy_c[:, 1:-1] = (u[:, 1:] - u[:, :-1]) / gr.dy
+        tx = mu * dudx  # μ ∂u/∂x at cells
+        ty = mu * dvdy
+        cx = mu_corner * dvdx_c  # μ ∂v/∂x at corners
+        cy = mu_corner * dudy_c
+        vol = gr.cell_volume
+        src_u = vol * ((tx[1:, :] - tx[:-1, :]) / gr.dx + (cx[1:-1, 1:] - cx[1:-1, :-1]) / gr.dy
+                       - (pc[1:, :] - pc[:-1, :]) / gr.dx)
+        src_v = vol * ((ty[:, 1:] - ty[:, :-1]) / gr.dy + (cy[1:, 1:-1] - cy[:-1, 1:-1]) / gr.dx
+                       - (pc[:, 1:] - pc[:, :-1]) / gr.dy)
+        return {"mu": mu, "mu_corner": mu_corner, "pc": pc, "source_u": src_u,
+                "source_v": src_v}
 
     def _mass_fluxes(self, c, u_int, v_int):
         """Mass fluxes γ ĉ u (kg/m^2/s) through all scalar-cell faces, walls included (zero)."""
@@ -373,7 +478,7 @@ class FVSolver:
         gv[:, 1:-1] = self.gamma * gr.upwind_v(c, v_int) * v_int
         return gu, gv
 
-    def _predictor_u(self, m, u_old, uk, fluxes, p_fric):
+    def _predictor_u(self, m, u_old, uk, fluxes, p_fric, coll=None):
         """Momentum predictor of u on its staggered control volumes (Patankar, A.2).
 
         The convective fluxes through the control-volume faces are the means of the mass fluxes
@@ -386,17 +491,26 @@ class FVSolver:
         Fw = 0.5 * (gu[:-2, :] + gu[1:-1, :]) * gr.dy
         Fn = 0.5 * (gv[:-1, 1:] + gv[1:, 1:]) * gr.dx
         Fs = 0.5 * (gv[:-1, :-1] + gv[1:, :-1]) * gr.dx
-        zero = np.zeros_like(Fe)
-        aE, aW = self._hybrid(Fe, zero)[0], self._hybrid(Fw, zero)[1]
-        aN, aS = self._hybrid(Fn, zero)[0], self._hybrid(Fs, zero)[1]
+        De = Dw = Dn = Ds = np.zeros_like(Fe)
+        if coll is not None:  # collisional viscosity: conductances of the u control volume
+            mu, mu_corner = coll["mu"], coll["mu_corner"]
+            De, Dw = mu[1:, :] * gr.dy / gr.dx, mu[:-1, :] * gr.dy / gr.dx
+            Dn = mu_corner[1:-1, 1:] * gr.dx / gr.dy
+            Ds = mu_corner[1:-1, :-1] * gr.dx / gr.dy
+            Dn[:, -1] = 0.0  # lid and bed: the solids slip (zero tangential stress)
+            Ds[:, 0] = 0.0
+        aE, aW = self._hybrid(Fe, De)[0], self._hybrid(Fw, Dw)[1]
+        aN, aS = self._hybrid(Fn, Dn)[0], self._hybrid(Fs, Ds)[1]
         extra = None
         if self.num.friction == "regularised":
             extra = self._link_diffusion(uk, gr.links_u(), p_fric, self.tan_phi,
                                          self.tan_phi_wall, uk.shape)
-        b = m / self.dt * u_old + m * self.gx
+        b = m / self._h * u_old + m * self.gx
+        if coll is not None:
+            b = b + coll["source_u"]
         return self._assemble(m, aE, aW, aN, aS, b, gr.links_u(), extra)
 
-    def _predictor_v(self, m, v_old, vk, fluxes, p_fric):
+    def _predictor_v(self, m, v_old, vk, fluxes, p_fric, coll=None):
         """Momentum predictor of v on its staggered control volumes (as :meth:`_predictor_u`)."""
         gr = self.grid
         gu, gv = fluxes
@@ -404,14 +518,23 @@ class FVSolver:
         Fs = 0.5 * (gv[:, :-2] + gv[:, 1:-1]) * gr.dx
         Fe = 0.5 * (gu[1:, :-1] + gu[1:, 1:]) * gr.dy
         Fw = 0.5 * (gu[:-1, :-1] + gu[:-1, 1:]) * gr.dy
-        zero = np.zeros_like(Fe)
-        aE, aW = self._hybrid(Fe, zero)[0], self._hybrid(Fw, zero)[1]
-        aN, aS = self._hybrid(Fn, zero)[0], self._hybrid(Fs, zero)[1]
+        De = Dw = Dn = Ds = np.zeros_like(Fe)
+        if coll is not None:  # collisional viscosity: conductances of the v control volume
+            mu, mu_corner = coll["mu"], coll["mu_corner"]
+            Dn, Ds = mu[:, 1:] * gr.dx / gr.dy, mu[:, :-1] * gr.dx / gr.dy
+            De = mu_corner[1:, 1:-1] * gr.dy / gr.dx
+            Dw = mu_corner[:-1, 1:-1] * gr.dy / gr.dx
+            De[-1, :] = 0.0  # side walls: the solids slip
+            Dw[0, :] = 0.0
+        aE, aW = self._hybrid(Fe, De)[0], self._hybrid(Fw, Dw)[1]
+        aN, aS = self._hybrid(Fn, Dn)[0], self._hybrid(Fs, Ds)[1]
         extra = None
         if self.num.friction == "regularised":
             extra = self._link_diffusion(vk, gr.links_v(), p_fric, self.tan_phi,
                                          self.tan_phi_wall, vk.shape)
-        b = m / self.dt * v_old + m * self.gy
+        b = m / self._h * v_old + m * self.gy
+        if coll is not None:
+            b = b + coll["source_v"]
         return self._assemble(m, aE, aW, aN, aS, b, gr.links_v(), extra)
 
     def _assemble(self, m, aE, aW, aN, aS, b, links: Links, extra):
@@ -426,7 +549,7 @@ class FVSolver:
         the caller has already dropped them (zero gradient).
         """
         nxf, nyf = m.shape
-        aP = m / self.dt + aE + aW + aN + aS  # Patankar: a_P = Σ a_nb + ρ°ΔV/Δt
+        aP = m / self._h + aE + aW + aN + aS  # Patankar: a_P = Σ a_nb + ρ°ΔV/Δt
         n = nxf * nyf
         idx = np.arange(n).reshape(nxf, nyf)
         pairs = (
@@ -453,7 +576,7 @@ class FVSolver:
         p_link = self._link_load(p_fric, links)
         tan = np.where(links.b >= 0, self.tan_phi, self.tan_phi_wall)
         finite = np.where(np.isinf(tan), 0.0, tan)
-        bound = np.where(np.isinf(tan), np.inf, self.dt * finite * p_link * links.area)
+        bound = np.where(np.isinf(tan), np.inf, self._h * finite * p_link * links.area)
         if not np.any(bound > 0):
             return vel, None, 0
         flat = vel.ravel()
@@ -518,7 +641,7 @@ class FVSolver:
             @ Gv
         )
         L = L.tocsr()
-        r = (self.c_star - self.c) / (self.c_star * self.dt) * gr.cell_volume
+        r = (self.c_star - self.c) / (self.c_star * self._h) * gr.cell_volume
         q = (r.ravel() + Du_lo @ (wu_lo * hat_u).ravel() + Du_hi @ (wu_hi * hat_u).ravel()
              + Dv_lo @ (wv_lo * hat_v).ravel() + Dv_hi @ (wv_hi * hat_v).ravel())
         diag = L.diagonal()
@@ -529,7 +652,7 @@ class FVSolver:
         Lc = L[cand][:, cand]
         res = solve_box_qp(Lc, q[cand], np.zeros(cand.sum()), np.full(cand.sum(), np.inf),
                            x0=pk.ravel()[cand],
-                           grad_tol=PACKING_TOL * gr.cell_volume / self.dt,
+                           grad_tol=PACKING_TOL * gr.cell_volume / self._h,
                            cache=self._lcp_cache)
         if not res.converged:
             raise SolverDiverged(

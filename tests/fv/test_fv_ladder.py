@@ -193,17 +193,28 @@ def test_unsupported_physics_is_refused_before_solving():
         FVSolver(scenes.get("sloped-set1", ["physics.coulomb=thesis"]))
 
 
+HUGE_DT = ["physics.friction=false", "initial.aspect_ratio=2", "geometry.length=0.8",
+           "numerics.fv.dx=0.02", "numerics.fv.dt=0.04", "time.output_interval=0.04"]
+
+
 def test_time_step_far_beyond_the_transport_limit_is_caught():
-    """Δt = 40 ms on 2 cm cells (Courant ≈ 2–4): stopped within a few steps, naming the field."""
-    s = scene("physics.friction=false", "initial.aspect_ratio=2", "geometry.length=0.8",
-              "numerics.fv.dx=0.02", "numerics.fv.dt=0.04", "time.output_interval=0.04")
-    sol = FVSolver(s)
+    """Δt = 40 ms on 2 cm cells (Courant ≈ 2–4) without step halving: stopped within a few
+    steps, naming time, step, field and place."""
+    sol = FVSolver(scene(*HUGE_DT, "numerics.fv.max_halvings=0"))
     with pytest.raises(SolverDiverged) as exc:
         for _ in range(20):
             sol.step()
-    assert exc.value.step <= 10
-    assert exc.value.field in ("c", "u", "v", "p")
-    assert "t = " in str(exc.value) and "step" in str(exc.value)
+    assert exc.value.step <= 10 and exc.value.field == "c"
+    msg = str(exc.value)
+    assert "outflow Courant number" in msg and "t = " in msg and "cell (" in msg
+
+
+def test_step_halving_rescues_a_too_large_time_step():
+    sol = FVSolver(scene(*HUGE_DT))
+    subs = [sol.step().substeps for _ in range(8)]
+    assert max(subs) > 1
+    assert sol.t == pytest.approx(8 * 0.04)
+    bounds_and_mass(sol)
 
 
 def test_stable_configuration_is_not_flagged():
@@ -213,3 +224,30 @@ def test_stable_configuration_is_not_flagged():
     for _ in range(120):
         sol.step()
     bounds_and_mass(sol)
+
+
+def test_collisional_viscosity_of_a_sheared_packed_layer():
+    """Thesis 2.21–2.24: in simple shear u = γ̇ y, μ_c = γ d² f_b(c) γ̇ (T = (d γ̇)²)."""
+    from femgran.closures.kinetic import collisional_viscosity_factor
+
+    sol = FVSolver(layer("physics.collisions=true"))
+    rate = 5.0
+    sol.u[1:-1, :] = rate * sol.grid.yc[None, :]
+    coll = sol._collisional(sol.c)
+    sp_ = sol.scene.species[0]
+    inside = (slice(3, 27), slice(2, 8))  # away from walls and the free surface
+    expect = sp_.density * sp_.diameter**2 * rate * collisional_viscosity_factor(
+        sol.c_star, sp_.restitution)
+    np.testing.assert_allclose(coll["mu"][inside], expect, rtol=1e-10)
+    assert np.all(coll["mu"][sol.c == 0] == 0)
+
+
+def test_collapse_with_collisional_stress_conserves_and_comes_to_rest():
+    from femgran.run import run
+
+    s = scene("physics.collisions=true", "initial.aspect_ratio=2", "geometry.length=0.8",
+              "numerics.fv.dx=0.02", "time.t_end=2.0")
+    res = run(s, backend="fv")
+    assert res.status == "completed"
+    assert res.summary["time_to_rest"] is not None
+    assert res.summary["mass_drift_rel"] < 1e-12 and res.summary["c_overshoot_max"] < 1e-3 * 0.6

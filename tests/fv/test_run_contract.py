@@ -73,7 +73,7 @@ def test_paraview_files_hold_the_fields(completed):
 
 def test_diverging_run_stops_with_message_and_keeps_output(tmp_path, capsys):
     bad = SMALL + ["physics.friction=false", "numerics.fv.dt=0.04", "time.output_interval=0.04",
-                   "time.t_end=0.4"]
+                   "time.t_end=0.4", "numerics.fv.max_halvings=0"]
     code = main(["run", "set1", *sum((["--set", s] for s in bad), []), "--out", str(tmp_path),
                  "--no-progress"])
     assert code == 1
