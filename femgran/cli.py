@@ -149,7 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``femgran`` command."""
     p = argparse.ArgumentParser(
         prog="femgran",
-        description="Dense heterogeneous granular flows: FEniCSx FEM and a finite-volume reference.",
+        description="Dense heterogeneous granular flows: FEniCSx FEM and a finite-volume"
+        " reference.",
     )
     sub = p.add_subparsers(dest="command", required=True)
     sp = sub.add_parser("list", help="packaged scenes")

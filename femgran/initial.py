@@ -4,8 +4,9 @@ Both backends sample these functions, the FV scheme at its cell centres and the 
 interpolation points of its volume-fraction space, so the two start from the same state.
 
 The column occupies ``x_start <= x <= x_start + x0`` and ``b(x) + y_start <= y <= b(x) +
-y_start + h0`` where b is the local bed height (``y_start`` lifts a cloud off the bed) (zero on a flat channel; on a sloped channel the column is a layer of
-thickness h0 that follows the inclined bed).
+y_start + h0``, where b is the local bed height: zero on a flat channel; on a sloped channel the
+column is a layer of thickness h0 that follows the inclined bed. ``y_start`` lifts a cloud off
+the bed.
 
 - ``column``: one species at ``concentration`` × c (c: loose packing).
 - ``layered`` (table 3.3, sets A): large grains (species 1) at c up to ``h2`` h0; small grains
@@ -58,7 +59,8 @@ def initial_fractions(scene: Scene, x: np.ndarray, y: np.ndarray) -> list[np.nda
 
     Args:
         scene: a validated scene.
-        x, y: point coordinates (m), arrays of one shape.
+        x: point abscissae (m).
+        y: point ordinates (m), an array of the shape of ``x``.
 
     Returns:
         One array per entry of :func:`effective_species`, same shape as ``x``.

@@ -44,7 +44,10 @@ def rule(
 
     Args:
         default: default value (omit for a required field).
-        gt, ge, lt, le: numeric bounds (strict or inclusive).
+        gt: strict lower bound.
+        ge: inclusive lower bound.
+        lt: strict upper bound.
+        le: inclusive upper bound.
         choices: allowed strings.
         unit: SI unit shown in messages (``"m"``, ``"kg/m^3"``, ``"deg"``, ...).
         doc: one-line meaning, shown by ``femgran show``.

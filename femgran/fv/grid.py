@@ -239,8 +239,11 @@ def _links(a, b, cells, n_dofs, area, n_cells) -> Links:
 
 
 def _split_sides(div: sp.csr_matrix, n_faces: int, _stride: int, _unused: int):
-    """Split a face→cell divergence into the entry of the lower-index cell (the west/south
-    neighbour, flux leaving it: +) and the higher-index cell (east/north, −)."""
+    """Split a face→cell divergence into its two sides.
+
+    The lower-index cell (west/south neighbour) sees the face as outflow (+), the higher-index
+    cell (east/north) as inflow (−).
+    """
     coo = div.tocoo()
     low = coo.data > 0  # the west/south cell sees the face as its outflow side (+)
     shape = div.shape

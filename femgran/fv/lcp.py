@@ -65,7 +65,8 @@ def solve_box_qp(
     Args:
         A: sparse SPD (or an M-matrix that is nonsingular on every free set).
         b: linear term.
-        lower, upper: bounds (``-np.inf``/``np.inf`` allowed).
+        lower: lower bounds (``-np.inf`` allowed).
+        upper: upper bounds (``np.inf`` allowed).
         x0: initial guess (its clip to the bounds is used).
         max_iterations: limit of active-set iterations.
         tol: relative KKT tolerance.

@@ -1,5 +1,8 @@
-"""ParaView output of the finite-volume fields: one VTK image-data file per output time and a
-``.pvd`` collection that ParaView opens as a time series."""
+"""ParaView output of the finite-volume fields.
+
+One VTK image-data file per output time and a ``.pvd`` collection that ParaView opens as a time
+series.
+"""
 
 from __future__ import annotations
 
@@ -20,6 +23,7 @@ class FVParaView:
         self.pvd = Path(out) / "fields.pvd"
 
     def write(self, solver) -> None:
+        """Write the solver's current fields as the next file of the series."""
         import pyvista
 
         gr = solver.grid

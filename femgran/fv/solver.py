@@ -1,5 +1,6 @@
-"""The finite-volume reference: the thesis's staggered-grid scheme (Appendix, §3.2) for one
-solid species, dry.
+"""The finite-volume reference: the thesis's staggered-grid scheme (Appendix, §3.2).
+
+One solid species, dry (optionally with the collisional stress of the two-phase model).
 
 One time step, as the thesis's steps (i)–(xi) with its set-valued parts solved as what they are:
 
@@ -605,8 +606,11 @@ class FVSolver:
         return p
 
     def _check_energy(self, c, u, v):
-        """Stop on energy growth: kinetic energy above the initial one plus the potential energy
-        released (gravity is the only source of work in a dry closed box)."""
+        """Stop on energy growth.
+
+        The kinetic energy may not exceed the initial one plus the potential energy released:
+        gravity is the only source of work in a dry closed box.
+        """
         if not hasattr(self, "_pe0"):
             self._pe0 = self.potential_energy() + self.kinetic_energy()
             self._scale = self.mass0 * abs(self.gy) * self.scene.h0 + self.kinetic_energy()

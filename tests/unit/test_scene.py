@@ -121,7 +121,8 @@ def test_required_fields():
         ),
         ({}, ["physics.fluid=laminar"], "physics.fluid: 'laminar' needs a [fluid] table"),
         ({}, ["initial.x_start=1.45"], "initial.x0: the column [1.45, 1.55] m must lie inside"),
-        ({}, ["geometry.height=0.15"], "initial.h0: the column top y_start + h0 = 0.2 m must be below"),
+        ({}, ["geometry.height=0.15"],
+         "initial.h0: the column top y_start + h0 = 0.2 m must be below"),
         ({}, ["geometry.slope=20"], "geometry.slope_length: a sloped channel needs both"),
         (
             {},
