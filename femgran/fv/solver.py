@@ -112,10 +112,10 @@ def check_supported(scene: Scene) -> None:
             "geometry.slope: the fv backend's staggered grid is the rectangular channel; use"
             " --backend fem for a sloped bed, or geometry.gravity_angle for rotated gravity"
         )
-    if scene.physics.fluid != "none":
+    if scene.physics.fluid not in ("none", "buoyancy"):
         errors.append(
-            f"physics.fluid: {scene.physics.fluid!r} is not in the fv backend yet (dry scenes"
-            " only); use --set physics.fluid=none"
+            f"physics.fluid: {scene.physics.fluid!r} is not in the fv backend yet (dry or"
+            " buoyancy-only scenes); use --set physics.fluid=none or buoyancy"
         )
     if len(scene.species) != 1 or scene.initial.split_fraction is not None:
         errors.append("species: the fv backend solves one solid species (binary: issue 6)")
@@ -165,7 +165,12 @@ class FVSolver:
             self.tan_phi_wall = math.tan(math.radians(phi_w))
         alpha = math.radians(scene.geometry.gravity_angle)
         g = scene.physics.gravity
-        self.gx, self.gy = g * math.sin(alpha), -g * math.cos(alpha)
+        # buoyancy only (physics.fluid = "buoyancy"): the fluid is at rest with a hydrostatic
+        # pressure, ∇p0 = γ0 g, so −c ∇p0 leaves the solids the reduced weight c (γ − γ0) g
+        # (thesis 2.9 with u0 = 0, no drag); the inertia stays γ c
+        buoy = scene.fluid.density / sp_.density if scene.physics.fluid == "buoyancy" else 0.0
+        self.gx = g * math.sin(alpha) * (1.0 - buoy)
+        self.gy = -g * math.cos(alpha) * (1.0 - buoy)
         xc, yc = self.grid.cell_centres()
         (self.c,) = initial_fractions(scene, xc, yc)
         self.u = np.zeros((self.grid.nx + 1, self.grid.ny))
@@ -196,7 +201,10 @@ class FVSolver:
         return float(0.5 * (np.sum(mu * ui**2) + np.sum(mv * vi**2)))
 
     def potential_energy(self) -> float:
-        """Potential energy −∫ ρ g·x dV per metre of depth (J/m), relative to the origin."""
+        """Potential energy −∫ ρ g·x dV per metre of depth (J/m), relative to the origin.
+
+        With buoyancy the weight is the reduced one, c (γ − γ0) g.
+        """
         xc, yc = self.grid.cell_centres()
         rho = self.gamma * self.c
         return float(-np.sum(rho * (self.gx * xc + self.gy * yc)) * self.grid.cell_volume)

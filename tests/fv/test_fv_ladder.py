@@ -251,3 +251,27 @@ def test_collapse_with_collisional_stress_conserves_and_comes_to_rest():
     assert res.status == "completed"
     assert res.summary["time_to_rest"] is not None
     assert res.summary["mass_drift_rel"] < 1e-12 and res.summary["c_overshoot_max"] < 1e-3 * 0.6
+
+
+def test_buoyancy_only_gives_the_reduced_weight():
+    """In water with buoyancy alone a resting layer's pressure is c (γ − γ0) g (h0 − y) and a
+    cloud falls at g′ = (γ − γ0)/γ g (thesis §4.1)."""
+    water = ["physics.fluid=buoyancy", "physics.collisions=false"]
+    s = scenes.get("set4", water + ["initial.x0=0.3", "initial.h0=0.1", "geometry.length=0.3",
+                                    "geometry.height=0.2", "numerics.fv.dx=0.01",
+                                    "boundary.solid_wall=free-slip"])
+    sol = FVSolver(s)
+    for _ in range(100):
+        sol.step()
+    exact = sol.c_star * (2500.0 - 1000.0) * G * np.maximum(0.1 - sol.grid.yc, 0.0)
+    np.testing.assert_allclose(sol.p, np.broadcast_to(exact, sol.p.shape), rtol=1e-9, atol=1e-6)
+    cloud = FVSolver(scenes.get("set4", water + [
+        "initial.x0=0.2", "initial.h0=0.1", "initial.x_start=0.1", "initial.y_start=0.3",
+        "initial.concentration=0.5", "geometry.length=0.4", "geometry.height=0.6",
+        "numerics.fv.dx=0.01"]))
+    for _ in range(40):
+        cloud.step()
+    _, vc = cloud.cell_velocity()
+    g_reduced = G * (2500.0 - 1000.0) / 2500.0
+    assert float((cloud.c * vc).sum() / cloud.c.sum()) == pytest.approx(-g_reduced * cloud.t,
+                                                                       rel=1e-2)
