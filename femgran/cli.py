@@ -1,4 +1,4 @@
-"""The ``femgran`` command line: list | show | validate | mesh | demo | run.
+"""The ``femgran`` command line: list | show | validate | advise | mesh | demo | run.
 
 Every command validates its scene first and stops with the validation message (exit status 2)
 before any mesh is built or file written. Only MPI rank 0 prints.
@@ -91,6 +91,33 @@ def cmd_validate(args) -> int:
     return 0
 
 
+def cmd_advise(args) -> int:
+    """Dimensionless groups, the terms the scene switches on, and the smallest advised model."""
+    from femgran.model import active_terms, advise, groups
+
+    s = _scene(args)
+    _say(f"# {s.name}: {s.description}")
+    gr = groups(s)
+    for key, value in gr.items():
+        if key == "species":
+            for sp in value:
+                items = ", ".join(f"{k} = {v:.3g}" for k, v in sp.items() if k != "name")
+                _say(f"{sp['name']}: {items}")
+        else:
+            _say(f"{key} = {value:.4g}")
+    _say("terms:")
+    for term in active_terms(s):
+        _say(f"  [{'x' if term.active else ' '}] {term.label} ({term.equation})")
+    adv = advise(s)
+    _say(
+        f"advice: --set physics.fluid={adv.fluid} --set physics.collisions="
+        f"{str(adv.collisions).lower()} --set physics.coulomb={adv.coulomb}"
+    )
+    for reason in adv.reasons:
+        _say(f"  - {reason}")
+    return 0
+
+
 def cmd_mesh(args) -> int:
     """Build the scene's FEM mesh, write it with its tags for ParaView and report its quality."""
     from femgran import meshing
@@ -161,6 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("validate", help="validate a scene file")
     _add_scene_args(sp)
     sp.set_defaults(func=cmd_validate)
+    sp = sub.add_parser("advise", help="dimensionless groups and the smallest advised model")
+    _add_scene_args(sp)
+    sp.set_defaults(func=cmd_advise)
     sp = sub.add_parser("mesh", help="write the scene's mesh with tags for ParaView")
     _add_scene_args(sp)
     sp.add_argument("--out", help="output folder (default results/mesh-NAME)")
