@@ -168,7 +168,7 @@ def cmd_run(args) -> int:
         f"{sm['cells']} cells, {sm['steps']} steps in {sm['wall_time_s']:.1f} s;"
         f" mass drift {sm['mass_drift_rel']:.1e}, max(c - c*) = {sm['c_overshoot_max']:.2e}"
     )
-    _say(f"wrote {out}/summary.json, timeseries.csv, fields.pvd and PNGs")
+    _say(f"wrote {out}: summary.json, timeseries.csv, ParaView fields and PNGs")
     return 0 if result.status == "completed" else 1
 
 

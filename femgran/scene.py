@@ -249,7 +249,7 @@ class Scene:
 
     @property
     def aspect_ratio(self) -> float:
-        """a = h0/x0."""
+        """Aspect ratio a = h0/x0."""
         return float(self.initial.aspect_ratio)
 
     @property

@@ -1,0 +1,144 @@
+r"""Bounded linear variational inequalities on PETSc SNES VI: the packing switch and friction.
+
+Find x with lower <= x <= upper and F(x) = A x + q "complementary" to the bounds: F_i = 0 where
+x_i is strictly inside, F_i >= 0 at the lower bound, F_i <= 0 at the upper bound. Two
+problems of the scheme have this form:
+
+- the **packing switch** (thesis 2.19 / 2.28 with DESIGN.md §3.1.1): x = p >= 0, F the room
+  left in each cell after the step in fractions of c* (:func:`femgran.fem.terms.
+  packing_operator`, :func:`femgran.fem.terms.packing_rhs`): a cell either keeps room and has
+  no pressure, or is full and its pressure holds it so;
+- **Coulomb friction** as bounded link impulses (:mod:`femgran.fem.friction`): x = λ with
+  |λ| <= Λ, F the relative velocity of the two velocity dofs of each link after the impulses.
+
+The reduced-space semismooth Newton method ``vinewtonrsls`` finds the active set in a few
+iterations. Its own convergence test works on the norm of the reduced residual and can report
+a failure (e.g. ``DIVERGED_FNORM_NAN``/−5 on mixed scales, or a line-search failure) when the
+problem is already solved, so the verdict is the natural residual,
+max_i |A_ii (x_i − clip(x_i − F_i/A_ii, lower_i, upper_i))| in the units of F, checked after
+every solve (for x >= 0 it is max_i |min(A_ii x_i, F_i)|).
+
+On the friction problem the reduced systems hold chains of links that are singular up to a
+small diagonal shift (:data:`femgran.fem.friction.SHIFT`); with the FV scheme's relative shift
+1e-12 the direct solves are too inexact and the active set cycles (measured: 50+ iterations
+at a natural residual of 3e-7 m/s for a layer at rest on a 20° bed, and the same with a
+primal–dual active set method on PETSc); with 1e-9 it converges in 2–6 iterations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+__all__ = ["DEFAULT_OPTIONS", "BoundedVI", "VIResult"]
+
+DEFAULT_OPTIONS: dict[str, object] = {
+    "snes_type": "vinewtonrsls",
+    "snes_linesearch_type": "basic",
+    "snes_atol": 1.0e-13,
+    "snes_rtol": 1.0e-14,
+    "snes_stol": 0.0,
+    "snes_max_it": 50,
+    # an unknown this close to a bound counts as on it (PETSc's default 1e-8 is absolute: too
+    # coarse for friction impulses of 1e-5 kg m/s per m)
+    "snes_vi_zero_tolerance": 1.0e-16,
+    "ksp_type": "preonly",
+    "pc_type": "lu",  # PETSc's own in serial (40 % faster on the friction chains), else MUMPS
+}
+
+
+@dataclass
+class VIResult:
+    """What one solve did."""
+
+    iterations: int
+    reason: int  # SNES converged reason (informative only, see the module docs)
+    error: float  # natural residual, in the units of F
+    converged: bool
+
+
+class BoundedVI:
+    """lower <= x <= upper ⊥ F(x) = A x + q, with A and q set by the caller.
+
+    Args:
+        A: the operator; its values may change between solves, its pattern not.
+        prefix: PETSc options prefix of the SNES and its KSP.
+        options: PETSc options (without the prefix), applied over :data:`DEFAULT_OPTIONS`.
+        tol: accepted natural residual (units of F).
+
+    Attributes:
+        q: the constant part of F (set its owned values before :meth:`solve`).
+    """
+
+    def __init__(self, A: PETSc.Mat, prefix: str, options: dict | None = None,
+                 tol: float = 1.0e-10):
+        self.A = A
+        self.tol = tol
+        self.q = A.createVecLeft()
+        self.x = A.createVecRight()
+        self.f = A.createVecLeft()
+        self.lower = A.createVecRight()
+        self.upper = A.createVecRight()
+        snes = PETSc.SNES().create(A.getComm())
+        snes.setOptionsPrefix(prefix)
+        solver = "mumps" if A.getComm().getSize() > 1 else "petsc"
+        defaults = {**DEFAULT_OPTIONS, "pc_factor_mat_solver_type": solver}
+        set_options(prefix, {**defaults, **(options or {})}, snes.setFromOptions)
+        snes.setFunction(self._residual, self.f)
+        snes.setJacobian(self._jacobian, A, A)
+        self.snes = snes
+
+    def _residual(self, _snes, x, f):
+        self.A.mult(x, f)
+        f.axpy(1.0, self.q)
+
+    def _jacobian(self, _snes, _x, _J, _P):
+        return None  # A is constant during a solve
+
+    def solve(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> VIResult:
+        """Solve for the owned values ``x`` (updated in place), starting from them.
+
+        Args:
+            x: owned unknowns, the initial guess (clipped to the bounds).
+            lower: owned lower bounds (``-PETSc.INFINITY`` for none).
+            upper: owned upper bounds (``PETSc.INFINITY`` for none); equal bounds fix a value.
+        """
+        self.lower.setArray(lower)
+        self.upper.setArray(upper)
+        self.snes.setVariableBounds(self.lower, self.upper)
+        self.x.setArray(np.clip(x, lower, upper))
+        self.snes.solve(None, self.x)
+        reason = self.snes.getConvergedReason()
+        its = self.snes.getIterationNumber()
+        xs = self.x.getArray(readonly=True)
+        self._residual(None, self.x, self.f)
+        f = self.f.getArray(readonly=True)
+        d = self.A.getDiagonal().getArray(readonly=True)
+        with np.errstate(invalid="ignore"):  # d·(±inf) where d = 0 is discarded below
+            # d (x − clip(x − F/d, lo, hi)), multiplied through by d > 0
+            nat = d * xs - np.clip(d * xs - f, d * lower, d * upper)
+        nat = np.where(d > 0, nat, np.where(lower < upper, f, 0.0))
+        local = float(np.max(np.abs(nat), initial=0.0))
+        error = self.A.getComm().tompi4py().allreduce(local, op=MPI.MAX)
+        x[:] = xs
+        return VIResult(its, reason, error, error <= self.tol)
+
+    def destroy(self) -> None:
+        """Free the PETSc objects."""
+        for obj in (self.snes, self.q, self.x, self.f, self.lower, self.upper):
+            obj.destroy()
+
+
+def set_options(prefix: str, options: dict, apply) -> None:
+    """Put ``options`` under ``prefix`` in PETSc's database, ``apply()`` them, remove them."""
+    db = PETSc.Options()
+    for key, value in options.items():
+        db[f"{prefix}{key}"] = value
+    try:
+        apply()
+    finally:
+        for key in options:
+            db.delValue(f"{prefix}{key}")

@@ -1,0 +1,653 @@
+r"""The FEniCSx backend: the thesis's dry monodisperse model on RTCF1 / DQ0 (DESIGN.md §3.1).
+
+Unknowns: the solid velocity u in lowest-order Raviart–Thomas on quadrilaterals (RTCF1, one
+normal flux per facet: the staggered grid in UFL), the volume fraction c and the packing
+pressure p in DQ0. Walls carry no normal flux (essential condition on the RT dofs of every
+boundary facet); the solids slip along them.
+
+One time step mirrors :mod:`femgran.fv.solver` (thesis §3.2, steps (i)–(xi)):
+
+(iii) **predictor without pressure**, implicit upwind momentum transport of the staggered
+      control volumes with the convective fluxes built from the facet mass fluxes
+      G_e = γ c_up U_e (Patankar form a_P = Σ a_nb + m/Δt, :func:`~femgran.fem.terms.
+      momentum_transport`) and gravity:
+
+      (M/Δt + A(G)) Û = M (U°/Δt + I_h g),
+
+      with the lumped facet mass M_e = ρ_e ΔV_e/|e|² (vertex quadrature of the RT mass),
+      ρ_e the mean density γc of the two cells beside e, floored at 10⁻⁶ γ c*;
+(vi)  **the packing switch** as the LCP p >= 0 ⊥ (c* − c)ΔV/(c*Δt) + Σ_e ω_{K,e} U_e(p) >= 0
+      with the SIMPLEC correction U = Û + D Bᵀp, D_e = Δt/M_e, B the DQ0 × RT divergence
+      (``div(u) q dx``) and donor weights per side of each facet (:func:`~femgran.fem.terms.
+      side_weights`), solved by PETSc SNES ``vinewtonrsls`` (:mod:`femgran.fem.lcp`). The
+      weights follow the direction of the last iterate, so (vi) is repeated until the velocity
+      changes by less than :data:`TOL_VELOCITY` (step (xi));
+(viii) **donor-cell transport** of c with the corrected fluxes, explicit and conservative
+      (DG0 upwind flux form), after velocities of facets with (almost) no material on either
+      side (mean c of the two cells below 10⁻⁴ c*) are reset to zero — massless velocities
+      grow without bound otherwise.
+
+Between (iii) and (vi), **Coulomb shear** in the thesis's component form (2.20) as bounded
+impulses between neighbouring velocity dofs and to the walls (:mod:`femgran.fem.friction`),
+for the pressure of the last iterate and loaded by it or, where larger, by the weight of the
+grains above; it is repeated with (vi) in the iterations of step (xi).
+
+Solvers never print or open files: :meth:`FEMSolver.step` returns a
+:class:`~femgran.fv.solver.StepInfo` and raises :class:`~femgran.fv.solver.SolverDiverged`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import dolfinx
+import dolfinx.fem.petsc
+import numpy as np
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from femgran.fem import terms
+from femgran.fem.friction import LinkFriction, Overburden, wall_friction
+from femgran.fem.lcp import BoundedVI, set_options
+from femgran.fem.mesh import ColumnBins, channel_mesh
+from femgran.fv.solver import (
+    BOUNDS_TOL,
+    EMPTY,
+    ENERGY_TOL,
+    FRICTION_TOL,
+    MASS_FLOOR,
+    PACKED,
+    PACKING_TOL,
+    SolverDiverged,
+    StepInfo,
+)
+from femgran.initial import initial_fractions
+from femgran.meshing import channel_spec, structured_counts
+from femgran.scene import Scene, SceneError
+
+__all__ = ["FEMSolver", "check_supported", "SUBSTEPS", "TOL_VELOCITY", "MAX_ITERATIONS"]
+
+#: Convergence of the donor-direction iterations of step (xi): velocity change (m/s).
+TOL_VELOCITY = 1.0e-3
+#: Largest number of those iterations per step.
+MAX_ITERATIONS = 50
+#: Speed diagnostics count facets whose donor holds more than this fraction of c*.
+MOVING = 0.01
+
+#: Sub-steps with a PETSc solver: options prefix and default options. A scene overrides them
+#: with ``numerics.fem.petsc_options = {predictor = {...}, packing = {...}}``.
+SUBSTEPS: dict[str, tuple[str, dict]] = {
+    # the predictor matrix is a diagonally dominant M-matrix (a_P = Σ a_nb + m/Δt): BiCGStab
+    # with point Jacobi converges in a few dozen iterations and is the same method on any
+    # number of ranks
+    "predictor": (
+        "femgran_predictor_",
+        {"ksp_type": "bcgs", "pc_type": "jacobi", "ksp_rtol": 1.0e-12, "ksp_atol": 1.0e-30,
+         "ksp_max_it": 2000},
+    ),
+    "packing": ("femgran_packing_", {}),  # over femgran.fem.lcp.DEFAULT_OPTIONS
+    "friction": ("femgran_friction_", {}),  # over femgran.fem.lcp.DEFAULT_OPTIONS
+}
+
+
+def check_supported(scene: Scene) -> None:
+    """Raise :class:`SceneError` for scene features the FEM backend does not model (yet)."""
+    errors = []
+    sp = scene.species[0] if scene.species else None
+    if scene.physics.fluid != "none":
+        errors.append(
+            f"physics.fluid: {scene.physics.fluid!r} is not in the fem backend yet (dry scenes"
+            " only); use --set physics.fluid=none"
+        )
+    if scene.physics.collisions:
+        errors.append(
+            "physics.collisions: the collisional stress is not in the fem backend yet; use"
+            " --set physics.collisions=false"
+        )
+    if len(scene.species) != 1 or scene.initial.split_fraction is not None:
+        errors.append("species: the fem backend solves one solid species (binary: issue 6)")
+    if scene.physics.rheology != "coulomb":
+        errors.append(
+            f"physics.rheology: {scene.physics.rheology!r} is not in the fem backend yet; use"
+            " --set physics.rheology=coulomb"
+        )
+    if scene.geometry.mesh != "quad":
+        errors.append(
+            f"geometry.mesh: the fem backend's RTCF1/DQ0 scheme runs on the structured"
+            f" quadrilateral channel only, got {scene.geometry.mesh!r}; use --set"
+            " geometry.mesh=quad"
+        )
+    if scene.geometry.slope > 0:
+        errors.append(
+            "geometry.slope: the fem backend's lumped RTCF1 scheme needs rectangular cells (the"
+            " flat channel) for now; use geometry.gravity_angle for a tilted bed"
+        )
+    num = scene.numerics.fem
+    if num.element != "rt0-dg0":
+        errors.append(
+            f"numerics.fem.element: only 'rt0-dg0' is implemented, got {num.element!r}")
+    if num.transport != "donor":
+        errors.append(
+            f"numerics.fem.transport: only 'donor' is implemented, got {num.transport!r}")
+    if scene.boundary.solid_wall == "no-slip":
+        errors.append(
+            "boundary.solid_wall: 'no-slip' needs the friction projection, not in the fem"
+            " backend yet; use --set boundary.solid_wall=free-slip"
+        )
+    if sp is not None and any(wall_friction(scene)):
+        if num.friction != "projection":
+            errors.append(
+                f"numerics.fem.friction: only 'projection' is implemented, got {num.friction!r}")
+        if scene.physics.coulomb != "thesis":
+            errors.append(
+                f"physics.coulomb: the fem backend has the thesis's component form only, got"
+                f" {scene.physics.coulomb!r}; use --set physics.coulomb=thesis"
+            )
+    for key, opts in num.petsc_options.items():
+        if key not in SUBSTEPS and key not in {pre for pre, _ in SUBSTEPS.values()}:
+            errors.append(
+                f"numerics.fem.petsc_options.{key}: unknown sub-step, expected one of"
+                f" {', '.join(SUBSTEPS)}"
+            )
+        elif not isinstance(opts, dict):
+            errors.append(
+                f"numerics.fem.petsc_options.{key}: must be a table of PETSc options, got"
+                f" {opts!r}"
+            )
+    if errors:
+        raise SceneError(errors, scene.name)
+
+
+def _options(scene: Scene, substep: str) -> tuple[str, dict]:
+    """PETSc prefix and options of a sub-step: defaults, then the scene's overrides."""
+    prefix, defaults = SUBSTEPS[substep]
+    given = scene.numerics.fem.petsc_options
+    return prefix, {**defaults, **given.get(substep, {}), **given.get(prefix, {})}
+
+
+class FEMSolver:
+    """The RTCF1/DQ0 finite-element scheme for a dry monodisperse scene.
+
+    Args:
+        scene: a validated scene (checked by :func:`check_supported` before any mesh is built).
+        comm: MPI communicator of the mesh and solvers.
+
+    Attributes:
+        mesh: the DOLFINx mesh; V, Q: the RTCF1 and DQ0 spaces.
+        c, p, u: volume fraction, packing pressure (Pa) and velocity (RT normal fluxes, m^2/s).
+        t: simulated time (s); n: steps taken; dt: time step (s).
+    """
+
+    def __init__(self, scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD):
+        check_supported(scene)
+        self.scene = scene
+        self.comm = comm
+        num = scene.numerics.fem
+        self.dt = num.dt
+        sp = scene.species[0]
+        self.gamma, self.c_star = sp.density, sp.packing
+        alpha = math.radians(scene.geometry.gravity_angle)
+        g = scene.physics.gravity
+        self.gx, self.gy = g * math.sin(alpha), -g * math.cos(alpha)
+        self.t, self.n = 0.0, 0
+
+        self.spec = channel_spec(scene)
+        meshdata = channel_mesh(self.spec, comm)
+        self.mesh = meshdata.mesh
+        msh = self.mesh
+        self.V = fem.functionspace(msh, ("RTCF", 1))
+        self.Q = fem.functionspace(msh, ("DQ", 0))
+        W = fem.functionspace(msh, ("DQ", 0, (2,)))
+        P1 = fem.functionspace(msh, ("Q", 1, (2,)))
+        self._nv = self.V.dofmap.index_map.size_local
+        self._nq = self.Q.dofmap.index_map.size_local
+        self._build_state(W, P1)
+        self._build_forms()
+        self._build_geometry()
+        self._build_solvers()
+        self.tan_phi, self.tan_phi_wall = wall_friction(scene)
+        self.friction = None
+        if self.tan_phi > 0 or self.tan_phi_wall > 0:
+            self._build_friction(meshdata.facet_tags)
+        self._lam = None  # friction impulses of the last step (warm start)
+        self._reference_state()
+
+    def _reference_state(self) -> None:
+        """Derived state of c, and the mass and energy references of the checks."""
+        self._c_sides = self._facet_fractions()
+        self._ke0 = self.kinetic_energy()
+        self._pe0 = self.potential_energy() + self._ke0
+        self.mass0 = self.masses()[0]
+        self._energy_scale = self.mass0 * abs(self.gy) * self.scene.h0 + self._ke0
+
+    def set_fractions(self, fraction) -> None:
+        """Replace the volume fraction by ``fraction(x, y)`` at the cell centres (m → 1).
+
+        For initial states the scene cannot describe (a heap, a layer with a cut cell); the
+        mass and energy references of the checks are taken anew.
+        """
+        self.c.interpolate(lambda x: np.asarray(fraction(x[0], x[1]), dtype=float))
+        self._reference_state()
+
+    # ------------------------------------------------------------------------------------------
+    # set-up
+    def _build_state(self, W, P1) -> None:
+        V, Q = self.V, self.Q
+        self.c = fem.Function(Q, name="c")
+        self.p = fem.Function(Q, name="p_solid")
+        self.u = fem.Function(V, name="u_flux")
+        self.u_hat = fem.Function(V)  # predictor
+        self.u_k = fem.Function(V)  # last iterate: donor directions of the LCP weights
+        self.G = fem.Function(V)  # facet mass fluxes γ c_up U (kg/s per m)
+        self.D = fem.Function(V)  # SIMPLEC d per facet, Δt/M (dof units)
+        self.ones = fem.Function(V)
+        self.ones.x.array[:] = 1.0
+        self.g_centre = fem.Function(W)
+        self.g_vertex = fem.Function(P1)
+        self.x_centre = fem.Function(W)
+        self.x_centre.interpolate(lambda x: x[:2])
+        self.vol = fem.Function(Q)  # |K| (m^2)
+        self.scale = fem.Function(Q)  # Δt/|K|: LCP rows in fractions of c* per step
+        self.c.interpolate(lambda x: initial_fractions(self.scene, x[0], x[1])[0])
+        self._work_v = fem.Function(V)
+        self._p_work = fem.Function(Q)
+        self._P1 = P1
+
+    def _build_forms(self) -> None:
+        V, Q = self.V, self.Q
+        m = self.m = terms.Measures(self.mesh)
+        n = ufl.FacetNormal(self.mesh)
+        v, uu = ufl.TestFunction(V), ufl.TrialFunction(V)
+        q, pp = ufl.TestFunction(Q), ufl.TrialFunction(Q)
+        c, ones = self.c, self.ones
+        positive = ufl.gt(ufl.dot(ones("+"), n("+")), 0.0)  # dof direction is + → −
+        self.f_inv_length = fem.form(terms.facet_probe(1.0, v, ones, n, m, exterior=1.0))
+        # the cells each facet's positive direction leaves and enters, as global cell numbers
+        # (read once; the fractions on both sides are then gathers, not assemblies)
+        imap = Q.dofmap.index_map
+        cell = fem.Function(Q)
+        cell.x.array[:] = imap.local_to_global(
+            np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32))
+        self._cell_number = cell
+        self.f_cell_from = fem.form(terms.facet_probe(
+            ufl.conditional(positive, cell("+"), cell("-")), v, ones, n, m, exterior=cell))
+        self.f_cell_to = fem.form(terms.facet_probe(
+            ufl.conditional(positive, cell("-"), cell("+")), v, ones, n, m, exterior=cell))
+        self.f_mass_geometric = fem.form(ufl.inner(uu, v) * m.dx_vertex)
+        psi = ufl.TestFunction(self._P1)
+        self.f_g_vertex = fem.form(ufl.inner(self.G, psi) * m.dx_vertex)
+        self.f_lumped_p1 = fem.form(ufl.inner(ufl.as_vector((1.0, 1.0)), psi) * m.dx_vertex)
+        self.f_momentum = fem.form(terms.momentum_transport(
+            uu, v, self.g_centre, self.g_vertex, self.x_centre, n, m))
+        weights = terms.side_weights(c, self.u_k, n, self.c_star, PACKED)
+        room = (self.c_star - c) / (self.c_star * self.dt)
+        self.f_packing = fem.form(terms.packing_operator(pp, q, self.D, weights, self.scale, n, m))
+        self.f_packing_rhs = fem.form(
+            terms.packing_rhs(self.u_hat, q, weights, room, self.scale, n, m))
+        self.f_outflow = fem.form(terms.donor_outflow(c, self.u, q, n, m))
+        self.f_divergence = fem.form(ufl.div(uu) * q * m.dx)
+        self.f_volume = fem.form(q * m.dx)
+        self.f_mass = fem.form(self.gamma * c * m.dx)
+        x = ufl.SpatialCoordinate(self.mesh)
+        self.f_potential = fem.form(-self.gamma * c * (self.gx * x[0] + self.gy * x[1]) * m.dx)
+
+    def _build_geometry(self) -> None:
+        V = self.V
+        tdim = self.mesh.topology.dim
+        self.mesh.topology.create_connectivity(tdim - 1, tdim)
+        walls = dolfinx.mesh.exterior_facet_indices(self.mesh.topology)
+        wall_dofs = fem.locate_dofs_topological(V, tdim - 1, walls)
+        self.bc = fem.dirichletbc(fem.Function(V), wall_dofs)  # no flux through walls
+        self.inner = np.ones(V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts)
+        self.inner[wall_dofs] = 0.0
+        self.length = 1.0 / self._assemble(self.f_inv_length)  # |e| (m)
+        self._sides_cells = tuple(self._facet_cells(f) for f in (self.f_cell_from, self.f_cell_to))
+        M = dolfinx.fem.petsc.assemble_matrix(self.f_mass_geometric)
+        M.assemble()
+        self.mass_geometric = self._owned_to_local(M.getDiagonal(), V)  # ΔV_e/|e|^2
+        M.destroy()
+        self.vol.x.array[:] = self._assemble(self.f_volume)
+        self.scale.x.array[:] = self.dt / self.vol.x.array
+        lumped = dolfinx.fem.assemble_vector(self.f_lumped_p1)
+        lumped.scatter_reverse(dolfinx.la.InsertMode.add)
+        lumped.scatter_forward()
+        self._lumped_p1 = lumped.array.copy()
+        g = fem.Function(V)
+        g.interpolate(lambda x: np.vstack([np.full_like(x[0], self.gx),
+                                           np.full_like(x[0], self.gy)]))
+        self.gravity_flux = g.x.array * self.inner  # ∫_e g·n ds
+        xc = self.x_centre.x.array.reshape(-1, 2)[: self._nq]
+        self._xc = xc
+        self.bins = ColumnBins(self.spec.length, self.spec.h, xc[:, 0], self.comm)
+        self.B = dolfinx.fem.petsc.assemble_matrix(self.f_divergence)
+        self.B.assemble()
+        # the bottom-left cell: owner rank and local index, for corner_pressure
+        key = xc[:, 0] + xc[:, 1] if xc.size else np.array([np.inf])
+        k = int(np.argmin(key))
+        best = self.comm.allreduce((float(key[k]), self.comm.rank), op=MPI.MINLOC)
+        self._corner = (best[1], k)
+
+    def _build_solvers(self) -> None:
+        self.A = dolfinx.fem.petsc.create_matrix(self.f_momentum)
+        self._diag = self.A.createVecLeft()
+        self._rhs = self.A.createVecLeft()
+        self._sol = self.A.createVecRight()
+        prefix, opts = _options(self.scene, "predictor")
+        ksp = PETSc.KSP().create(self.comm)
+        ksp.setOptionsPrefix(prefix)
+        ksp.setOperators(self.A)
+        set_options(prefix, opts, ksp.setFromOptions)
+        self.ksp = ksp
+        self.L = dolfinx.fem.petsc.create_matrix(self.f_packing)
+        prefix, opts = _options(self.scene, "packing")
+        self.lcp = BoundedVI(self.L, prefix, opts, tol=PACKING_TOL)
+        self._bt_p = self.B.createVecRight()
+
+    def _build_friction(self, facet_tags) -> None:
+        prefix, opts = _options(self.scene, "friction")
+        self.friction = LinkFriction(self._P1, self.V, self.bc, self.m, facet_tags,
+                                     self.tan_phi, self.tan_phi_wall, prefix, opts,
+                                     tol=FRICTION_TOL * TOL_VELOCITY)
+        counts = structured_counts(self.spec)
+        dy = self.spec.height / counts["ny"]
+        row = np.clip((self._xc[:, 1] / dy).astype(np.int64), 0, counts["ny"] - 1)
+        self._overburden = Overburden(self.bins.index, row, (counts["nx"], counts["ny"]), dy,
+                                      self.comm)
+        self._dy = dy
+        self._u_fric = fem.Function(self.V)
+
+    def _friction_pressure(self, p_owned: np.ndarray) -> np.ndarray:
+        """Pressure that loads friction (Pa, owned cells): p, or the overburden where larger."""
+        rho_g = self.gamma * self.c.x.array[: self._nq] * (-self.gy)
+        return np.maximum(p_owned, self._overburden(rho_g))
+
+    # ------------------------------------------------------------------------------------------
+    # small helpers on local (owned + ghost) arrays
+    def _owned_to_local(self, vec: PETSc.Vec, space) -> np.ndarray:
+        f = fem.Function(space)
+        f.x.array[: space.dofmap.index_map.size_local] = vec.getArray(readonly=True)
+        f.x.scatter_forward()
+        return f.x.array.copy()
+
+    def _assemble(self, form) -> np.ndarray:
+        b = dolfinx.fem.assemble_vector(form)
+        b.scatter_reverse(dolfinx.la.InsertMode.add)
+        b.scatter_forward()
+        return b.array.copy()
+
+    def _facet_cells(self, form) -> np.ndarray:
+        """Local cell index on one side of every owned facet, from a probe of cell numbers."""
+        number = np.rint(self._assemble(form)[: self._nv] * self.length[: self._nv])
+        local = self.Q.dofmap.index_map.global_to_local(number.astype(np.int64))
+        if np.any(local < 0):  # an owned facet always has both its cells (shared-facet ghosts)
+            raise RuntimeError("fem mesh: a cell beside an owned facet is not on this rank")
+        return local
+
+    def _facet_fractions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Fractions c of the cells each facet's positive direction leaves and enters."""
+        out = []
+        for cells in self._sides_cells:
+            w = self._work_v.x
+            w.array[: self._nv] = self.c.x.array[cells]
+            w.scatter_forward()
+            out.append(w.array.copy())
+        return out[0], out[1]
+
+    @staticmethod
+    def _upwind(sides, U) -> np.ndarray:
+        c_from, c_to = sides
+        return np.where(U >= 0.0, c_from, c_to)
+
+    def _max(self, local: np.ndarray, initial: float = 0.0) -> float:
+        return self.comm.allreduce(float(np.max(local, initial=initial)), op=MPI.MAX)
+
+    def _sum(self, local: np.ndarray) -> float:
+        return self.comm.allreduce(float(np.sum(local)), op=MPI.SUM)
+
+    # ------------------------------------------------------------------------------------------
+    # diagnostics of the state (collective)
+    def species_names(self) -> list[str]:
+        """Names of the simulated species."""
+        return [self.scene.species[0].name]
+
+    def masses(self) -> list[float]:
+        """Mass of every simulated species (kg per metre of depth)."""
+        return [self.comm.allreduce(fem.assemble_scalar(self.f_mass), op=MPI.SUM)]
+
+    def deposit_profile(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bin-centre x (m) and deposit thickness h(x) = ∫ c dy / c* (m), bins of width ≈ h."""
+        cv = self.c.x.array[: self._nq] * self.vol.x.array[: self._nq]
+        return self.bins.x.copy(), self.bins.integrate(cv) / (self.bins.dx * self.c_star)
+
+    def kinetic_energy(self) -> float:
+        """½ Σ_e γ c_up ΔV_e u_e² per metre of depth (J/m), facet masses by donor."""
+        nv = self._nv
+        U = self.u.x.array[:nv]
+        c_up = self._upwind(tuple(s[:nv] for s in self._c_sides), U)
+        return 0.5 * self.gamma * self._sum(c_up * self.mass_geometric[:nv] * U**2)
+
+    def potential_energy(self) -> float:
+        """Potential energy −∫ ρ g·x dV per metre of depth (J/m), relative to the origin."""
+        return self.comm.allreduce(fem.assemble_scalar(self.f_potential), op=MPI.SUM)
+
+    def max_speed(self) -> float:
+        """Largest facet normal speed where material moves (donor c above 1 % of c*) (m/s)."""
+        nv = self._nv
+        U = self.u.x.array[:nv]
+        c_up = self._upwind(tuple(s[:nv] for s in self._c_sides), U)
+        speed = np.abs(U) / self.length[:nv]
+        return self._max(np.where(c_up > MOVING * self.c_star, speed, 0.0))
+
+    def overshoot(self) -> float:
+        """Largest c − c* (<= 0 when no cell is overfilled)."""
+        return self._max(self.c.x.array[: self._nq], initial=-np.inf) - self.c_star
+
+    def corner_pressure(self) -> float:
+        """Packing pressure in the bottom-left cell (Pa)."""
+        rank, k = self._corner
+        value = float(self.p.x.array[k]) if self.comm.rank == rank else 0.0
+        return self.comm.allreduce(value, op=MPI.SUM)
+
+    def describe(self) -> dict:
+        """Run-contract metadata of the discretisation."""
+        nv = self.V.dofmap.index_map.size_global
+        nq = self.Q.dofmap.index_map.size_global
+        counts = structured_counts(self.spec)
+        return {
+            "cells": nq,
+            "dofs": nv + 2 * nq,
+            "element": "rt0-dg0 (RTCF1 velocity, DQ0 c and p)",
+            "h": self.spec.h,
+            "grid": [counts["nx"], counts["ny"]],
+            "ranks": self.comm.size,
+            "friction": "projection" if self.friction is not None else "none",
+        }
+
+    def paraview_writer(self, out):
+        """A VTX (ADIOS2 BP4) time series of c, p and the cell-centre velocity."""
+        from femgran.fem.output import FEMParaView
+
+        return FEMParaView(self, out)
+
+    # ------------------------------------------------------------------------------------------
+    def step(self) -> StepInfo:
+        """Advance one time step; raises :class:`SolverDiverged` on failure."""
+        info = StepInfo()
+        tim = info.timings
+        t0 = time.perf_counter()
+        sides = self._c_sides  # of c_old
+        mass = self._face_mass(sides)
+        self._mass_fluxes(sides, mass)
+        self._predict(mass)
+        t1 = time.perf_counter()
+        tim["predictor"] = t1 - t0
+        # SIMPLEC: velocity per unit pressure difference, exact for a uniform correction
+        self.D.x.array[:] = self.inner * self.dt / mass
+        U0 = self.u_hat.x.array.copy()
+        uk = self.u.x.array.copy()
+        pk = self.p.x.array[: self._nq].copy()
+        lam = self._lam
+        friction = self.friction
+        if friction is not None:
+            friction.set_masses((self.inner / mass)[: self._nv])
+            half_weight = 0.5 * self.gamma * self.c.x.array[: self._nq] * (-self.gy) * self._dy
+            p_load = self._friction_pressure(pk)
+        tim["friction"] = 0.0
+        for k in range(1, MAX_ITERATIONS + 1):
+            self.u_k.x.array[:] = uk
+            us = U0
+            if friction is not None:  # Coulomb shear for the current pressure field
+                tf = time.perf_counter()
+                gp = self._correction(pk)
+                self._u_fric.x.array[:] = U0 + gp
+                lam, res = friction.project(self._u_fric.x.petsc_vec,
+                                            friction.link_load(p_load, half_weight), self.dt, lam)
+                if not res.converged:
+                    raise SolverDiverged(
+                        f"friction projection not converged: natural residual {res.error:.2e}"
+                        f" m/s after {res.iterations} SNES VI iterations (reason {res.reason})",
+                        self.t, self.n, "friction")
+                self._u_fric.x.scatter_forward()
+                us = self._u_fric.x.array - gp  # the friction impulse, without the pressure
+                info.friction_iterations += res.iterations
+                tim["friction"] += time.perf_counter() - tf
+            self.u_hat.x.array[:] = us  # the LCP's predicted velocity
+            un, pk, lcp_it = self._pressure(us, pk)
+            info.lcp_iterations += lcp_it
+            if friction is not None:
+                p_load = self._friction_pressure(pk)
+            moving = self._upwind(sides, un) > EMPTY * self.c_star
+            change = self._max((np.abs(un - uk) / self.length)[: self._nv][moving[: self._nv]])
+            uk = un
+            info.iterations, info.velocity_change = k, change
+            if change < TOL_VELOCITY and k > 1:
+                break
+        else:
+            info.converged = False
+        t2 = time.perf_counter()
+        tim["pressure"] = t2 - t1 - tim["friction"]
+        # (viii) donor-cell transport with the corrected velocities
+        old = (self.c.x.array.copy(), self.u.x.array.copy(), self.p.x.array.copy(), sides,
+               self._lam)
+        # facets with (almost) no material on either side carry no momentum: reset them, or
+        # massless velocities grow without bound; a facet with material on one side keeps its
+        # velocity (the upper half of a falling top cell moves with it), as in the FV scheme
+        self.u.x.array[:] = np.where(0.5 * (sides[0] + sides[1]) > EMPTY * self.c_star, uk, 0.0)
+        self.p.x.array[: self._nq] = pk
+        self.p.x.scatter_forward()
+        outflow = self._assemble(self.f_outflow)
+        self.c.x.array[:] = self.c.x.array - self.dt * outflow / self.vol.x.array
+        self._c_sides = self._facet_fractions()
+        t3 = time.perf_counter()
+        tim["transport"] = t3 - t2
+        self.t += self.dt
+        self.n += 1
+        try:
+            self._check()
+        except SolverDiverged:
+            self.c.x.array[:], self.u.x.array[:], self.p.x.array[:], self._c_sides = old[:4]
+            self._lam = old[4]
+            raise
+        self._lam = lam
+        tim["checks"] = time.perf_counter() - t3
+        return info
+
+    # -- sub-steps --------------------------------------------------------------------------------
+    def _face_mass(self, sides) -> np.ndarray:
+        """Lumped facet mass M_e = max(mean γc, floor) ΔV_e/|e|² (dof units); 1 on walls."""
+        rho = 0.5 * self.gamma * (sides[0] + sides[1])
+        rho = np.maximum(rho, MASS_FLOOR * self.gamma * self.c_star)
+        return np.where(self.inner > 0, rho * self.mass_geometric, 1.0)
+
+    def _mass_fluxes(self, sides, mass) -> None:
+        """Facet mass fluxes G = γ c_up U of the old state, at cell centres and at vertices."""
+        U = self.u.x.array
+        self.G.x.array[:] = self.gamma * self._upwind(sides, U) * U
+        self.g_centre.interpolate(self.G)
+        self.g_vertex.x.array[:] = self._assemble(self.f_g_vertex) / self._lumped_p1
+
+    def _predict(self, mass) -> None:
+        """(iii) (M/Δt + A(G)) Û = M (U°/Δt + I_h g), walls Û = 0."""
+        A = self.A
+        A.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(A, self.f_momentum, bcs=[self.bc])
+        A.assemble()
+        nv = self._nv
+        m_dt = (self.inner * mass / self.dt)[:nv]
+        self._diag.setArray(m_dt)
+        A.setDiagonal(self._diag, addv=PETSc.InsertMode.ADD_VALUES)
+        rhs = (self.inner * mass * (self.u.x.array / self.dt + self.gravity_flux))[:nv]
+        self._rhs.setArray(rhs)
+        self.ksp.solve(self._rhs, self._sol)
+        reason = self.ksp.getConvergedReason()
+        if reason < 0:
+            raise SolverDiverged(f"momentum predictor: KSP diverged (reason {reason})",
+                                 self.t, self.n, "u")
+        self.u_hat.x.array[:nv] = self._sol.getArray(readonly=True)
+        self.u_hat.x.scatter_forward()
+
+    def _pressure(self, U_hat, p_owned) -> tuple[np.ndarray, np.ndarray, int]:
+        """(vi) the packing LCP for the weights of the current iterate; returns U(p), p."""
+        L = self.L
+        L.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(L, self.f_packing)
+        L.assemble()
+        q = self._assemble(self.f_packing_rhs)
+        self.lcp.q.setArray(q[: self._nq])
+        # cells with no donor weight beside them cannot carry pressure: held at p = 0
+        candidates = L.getDiagonal().getArray(readonly=True) > 0.0
+        p_owned = p_owned.copy()
+        res = self.lcp.solve(p_owned, np.zeros_like(p_owned),
+                             np.where(candidates, PETSc.INFINITY, 0.0))
+        if not res.converged:
+            raise SolverDiverged(
+                f"packing complementarity not reached: error {res.error:.2e} after"
+                f" {res.iterations} SNES VI iterations (reason {res.reason})",
+                self.t, self.n, "p")
+        return U_hat + self._correction(p_owned), p_owned, res.iterations
+
+    def _correction(self, p_owned: np.ndarray) -> np.ndarray:
+        """SIMPLEC velocity correction D Bᵀp of the owned pressures (local array)."""
+        self._p_work.x.array[: self._nq] = p_owned
+        self._p_work.x.scatter_forward()
+        self.B.multTranspose(self._p_work.x.petsc_vec, self._bt_p)
+        self._work_v.x.array[: self._nv] = self._bt_p.getArray(readonly=True)
+        self._work_v.x.scatter_forward()
+        return self.D.x.array * self._work_v.x.array
+
+    # -- checks ---------------------------------------------------------------------------------
+    def _check(self) -> None:
+        nq, nv = self._nq, self._nv
+        for name, arr in (("c", self.c.x.array[:nq]), ("u", self.u.x.array[:nv]),
+                          ("p", self.p.x.array[:nq])):
+            bad = self.comm.allreduce(int(np.count_nonzero(~np.isfinite(arr))), op=MPI.SUM)
+            if bad:
+                raise SolverDiverged(f"{bad} non-finite values", self.t, self.n, name)
+        c = self.c.x.array[:nq]
+        hi, lo = self._max(c, -np.inf), -self._max(-c, -np.inf)
+        if hi - self.c_star > BOUNDS_TOL * self.c_star:
+            raise SolverDiverged(
+                f"volume fraction {hi:.4f} above the packing c* = {self.c_star:g} beyond"
+                f" {BOUNDS_TOL:.0%}", self.t, self.n, "c", self._where(c, np.argmax))
+        if lo < -BOUNDS_TOL * self.c_star:
+            raise SolverDiverged(
+                f"negative volume fraction {lo:.3g} (time step too large for the donor-cell"
+                " transport?)", self.t, self.n, "c", self._where(c, np.argmin))
+        ke, released = self.kinetic_energy(), self._pe0 - self.potential_energy()
+        if ke > released + ENERGY_TOL * self._energy_scale:
+            raise SolverDiverged(
+                f"energy growth: kinetic energy {ke:.4g} J/m exceeds the potential energy"
+                f" released {released:.4g} J/m", self.t, self.n, "u")
+
+    def _where(self, values: np.ndarray, pick) -> str:
+        """Centre of the cell where ``pick`` (argmax/argmin) is reached, over all ranks."""
+        if values.size:
+            k = int(pick(values))
+            local = (float(values[k]) * (1 if pick is np.argmax else -1), self._xc[k].tolist())
+        else:
+            local = (-np.inf, [np.nan, np.nan])
+        _, (x, y) = max(self.comm.allgather(local), key=lambda item: item[0])
+        return f"cell at x = {x:.4f} m, y = {y:.4f} m"

@@ -1,0 +1,90 @@
+"""The FEM backend on 2 MPI ranks gives the serial answer (issue 4, rung 9, and DESIGN.md §8):
+masses, front position, largest and corner pressure and kinetic energy to 1e-8 relative, on
+the resting layer, on a short frictionless dam break and on one with Coulomb friction."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+MPIEXEC = Path(sys.executable).parent / "mpiexec"
+
+SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+
+    import femgran
+    from mpi4py import MPI
+
+    from femgran import scenes
+    from femgran.diagnostics import FRONT_THRESHOLD, front_position
+    from femgran.fem.solver import FEMSolver
+
+    DRY = ["physics.fluid=none", "physics.collisions=false", "physics.friction=false",
+           "numerics.fem.h=0.01", "numerics.fem.dt=0.0025"]
+    CASES = {
+        "layer": (["initial.x0=0.3", "initial.h0=0.1", "geometry.length=0.3",
+                   "geometry.height=0.2", "boundary.solid_wall=free-slip"], 200, 50),
+        "dam": (["initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.8"], 40, 10),
+        "dam-friction": (["initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.8",
+                          "physics.friction=true"], 30, 10),
+    }
+
+
+    def measure(name):
+        extra, steps, every = CASES[name]
+        s = scenes.get("set1", DRY + extra)
+        sol = FEMSolver(s, MPI.COMM_WORLD)
+        rows = []
+        for n in range(1, steps + 1):
+            sol.step()
+            if n % every == 0:
+                x, h = sol.deposit_profile()
+                p_max = sol.comm.allreduce(float(sol.p.x.array[: sol._nq].max()), op=MPI.MAX)
+                rows.append({"t": sol.t, "mass": sol.masses()[0],
+                             "front": front_position(x, h, FRONT_THRESHOLD * s.h0),
+                             "p_max": p_max, "p_corner": sol.corner_pressure(),
+                             "kinetic": sol.kinetic_energy(), "cells": sol.describe()["cells"]})
+        return rows
+
+
+    out = {name: measure(name) for name in CASES}
+    if MPI.COMM_WORLD.rank == 0:
+        print(json.dumps(out))
+    """
+)
+
+
+def _run(tmp_path, ranks):
+    script = tmp_path / "fem_on_ranks.py"
+    script.write_text(SCRIPT)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)}
+    cmd = [sys.executable, str(script)]
+    if ranks > 1:
+        cmd = [str(MPIEXEC), "-n", str(ranks)] + cmd
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env,
+                          cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.mpi
+def test_two_ranks_give_the_serial_answer(tmp_path):
+    if not MPIEXEC.exists():
+        pytest.skip(f"no mpiexec beside {sys.executable}")
+    serial = _run(tmp_path, 1)
+    parallel = _run(tmp_path, 2)
+    for case, rows in serial.items():
+        assert len(parallel[case]) == len(rows)
+        for a, b in zip(rows, parallel[case]):
+            for key, value in a.items():
+                assert b[key] == pytest.approx(value, rel=1e-8, abs=1e-12), (case, key, a["t"])
+    # the resting layer is hydrostatic on both: ρ g (h0 − Δy/2) in the corner cell
+    assert parallel["layer"][-1]["p_corner"] == pytest.approx(0.6 * 2500 * 9.81 * 0.095,
+                                                              rel=1e-8)
