@@ -30,7 +30,11 @@ One time step mirrors :mod:`femgran.fv.solver` (thesis §3.2, steps (i)–(xi)):
 Between (iii) and (vi), **Coulomb shear** in the thesis's component form (2.20) as bounded
 impulses between neighbouring velocity dofs and to the walls (:mod:`femgran.fem.friction`),
 for the pressure of the last iterate and loaded by it or, where larger, by the weight of the
-grains above; it is repeated with (vi) in the iterations of step (xi).
+grains above; it is repeated with (vi) in the iterations of step (xi). With
+``physics.coulomb = "tensor"`` and ``numerics.fem.friction = "regularised"`` it is replaced by
+the **frame-indifferent rheology** as an implicit viscous step (:mod:`femgran.fem.viscous`):
+τ = 2ηD(u), η = (c/c*) clip(μ p/|γ̇|_reg, η_min, η_max) with μ = tan φ or μ(I), Picard-lagged
+from the last iterate of step (xi), and Coulomb walls as a boundary term of the same law.
 
 Solvers never print or open files: :meth:`FEMSolver.step` returns a
 :class:`~femgran.fv.solver.StepInfo` and raises :class:`~femgran.fv.solver.SolverDiverged`.
@@ -49,10 +53,12 @@ from dolfinx import fem
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from femgran.closures.kinetic import viscosity_floor
 from femgran.fem import terms
 from femgran.fem.friction import LinkFriction, Overburden, wall_friction
 from femgran.fem.lcp import BoundedVI, set_options
 from femgran.fem.mesh import ColumnBins, channel_mesh
+from femgran.fem.viscous import ViscousStep
 from femgran.fv.solver import (
     BOUNDS_TOL,
     EMPTY,
@@ -68,12 +74,18 @@ from femgran.initial import initial_fractions
 from femgran.meshing import channel_spec, structured_counts
 from femgran.scene import Scene, SceneError
 
-__all__ = ["FEMSolver", "check_supported", "SUBSTEPS", "TOL_VELOCITY", "MAX_ITERATIONS"]
+__all__ = ["FEMSolver", "check_supported", "viscous_rheology", "SUBSTEPS", "TOL_VELOCITY",
+           "MAX_ITERATIONS"]
 
 #: Convergence of the donor-direction iterations of step (xi): velocity change (m/s).
 TOL_VELOCITY = 1.0e-3
 #: Largest number of those iterations per step.
 MAX_ITERATIONS = 50
+#: Picard updates of the tensor form's viscosity in the first iterations of step (xi); in the
+#: later ones η and β stay and only the packing iterates (:meth:`FEMSolver._viscous_step`).
+PICARD_ITERATIONS = 3
+#: Speeds below this after the viscous step are round-off of its direct solve (m/s).
+ROUND_OFF_SPEED = 1.0e-12
 #: Speed diagnostics count facets whose donor holds more than this fraction of c*.
 MOVING = 0.01
 
@@ -90,6 +102,7 @@ SUBSTEPS: dict[str, tuple[str, dict]] = {
     ),
     "packing": ("femgran_packing_", {}),  # over femgran.fem.lcp.DEFAULT_OPTIONS
     "friction": ("femgran_friction_", {}),  # over femgran.fem.lcp.DEFAULT_OPTIONS
+    "rheology": ("femgran_rheology_", {}),  # over femgran.fem.viscous.DEFAULT_OPTIONS
 }
 
 
@@ -109,10 +122,11 @@ def check_supported(scene: Scene) -> None:
         )
     if len(scene.species) != 1 or scene.initial.split_fraction is not None:
         errors.append("species: the fem backend solves one solid species (binary: issue 6)")
-    if scene.physics.rheology != "coulomb":
+    if scene.physics.rheology != "coulomb" and not viscous_rheology(scene):
         errors.append(
-            f"physics.rheology: {scene.physics.rheology!r} is not in the fem backend yet; use"
-            " --set physics.rheology=coulomb"
+            f"physics.rheology: {scene.physics.rheology!r} needs the tensor form with the"
+            " regularised friction in the fem backend: --set physics.coulomb=tensor --set"
+            " numerics.fem.friction=regularised (or physics.rheology=coulomb)"
         )
     if scene.geometry.mesh != "quad":
         errors.append(
@@ -137,14 +151,20 @@ def check_supported(scene: Scene) -> None:
             "boundary.solid_wall: 'no-slip' needs the friction projection, not in the fem"
             " backend yet; use --set boundary.solid_wall=free-slip"
         )
-    if sp is not None and any(wall_friction(scene)):
+    tensor = viscous_rheology(scene)
+    if sp is not None and any(wall_friction(scene)) and not tensor:
         if num.friction != "projection":
             errors.append(
-                f"numerics.fem.friction: only 'projection' is implemented, got {num.friction!r}")
+                f"numerics.fem.friction: only 'projection' is implemented for the thesis's"
+                f" component form, got {num.friction!r}; the regularised (viscous) friction is"
+                " the tensor form's: --set physics.coulomb=tensor"
+            )
         if scene.physics.coulomb != "thesis":
             errors.append(
-                f"physics.coulomb: the fem backend has the thesis's component form only, got"
-                f" {scene.physics.coulomb!r}; use --set physics.coulomb=thesis"
+                f"physics.coulomb: the fem backend has the thesis's component form only with"
+                f" numerics.fem.friction='projection', got {scene.physics.coulomb!r}; use --set"
+                " physics.coulomb=thesis, or the tensor form with --set"
+                " numerics.fem.friction=regularised"
             )
     for key, opts in num.petsc_options.items():
         if key not in SUBSTEPS and key not in {pre for pre, _ in SUBSTEPS.values()}:
@@ -159,6 +179,12 @@ def check_supported(scene: Scene) -> None:
             )
     if errors:
         raise SceneError(errors, scene.name)
+
+
+def viscous_rheology(scene: Scene) -> bool:
+    """Whether a scene runs the tensor form as an implicit viscous step (:mod:`.viscous`)."""
+    return (scene.physics.coulomb == "tensor"
+            and scene.numerics.fem.friction == "regularised")
 
 
 def _options(scene: Scene, substep: str) -> tuple[str, dict]:
@@ -210,7 +236,11 @@ class FEMSolver:
         self._build_solvers()
         self.tan_phi, self.tan_phi_wall = wall_friction(scene)
         self.friction = None
-        if self.tan_phi > 0 or self.tan_phi_wall > 0:
+        self.viscous = None
+        self.picard = PICARD_ITERATIONS
+        if viscous_rheology(scene):
+            self._build_viscous(meshdata.facet_tags)
+        elif self.tan_phi > 0 or self.tan_phi_wall > 0:
             self._build_friction(meshdata.facet_tags)
         self._lam = None  # friction impulses of the last step (warm start)
         self._reference_state()
@@ -351,13 +381,37 @@ class FEMSolver:
         self.friction = LinkFriction(self._P1, self.V, self.bc, self.m, facet_tags,
                                      self.tan_phi, self.tan_phi_wall, prefix, opts,
                                      tol=FRICTION_TOL * TOL_VELOCITY)
+        self._build_overburden()
+        self._u_fric = fem.Function(self.V)
+
+    def _build_viscous(self, facet_tags) -> None:
+        """The tensor form's implicit viscous step (:mod:`femgran.fem.viscous`)."""
+        scene, sp = self.scene, self.scene.species[0]
+        num = scene.numerics.fem
+        eta_min = num.viscosity_floor
+        if eta_min is None:  # grain scale ρ √g d^(3/2) with the packed bulk density
+            eta_min = float(viscosity_floor(self.gamma * self.c_star, sp.diameter,
+                                            scene.physics.gravity))
+        params = {
+            "mu_s": self.tan_phi, "mu_wall": self.tan_phi_wall,
+            "rheology": scene.physics.rheology if self.tan_phi > 0 else "coulomb",
+            "dmu": scene.physics.mu_i.dmu, "i0": scene.physics.mu_i.i0,
+            "diameter": sp.diameter, "grain_density": self.gamma, "c_star": self.c_star,
+            "eta_min": eta_min, "eta_max": num.viscosity_cap, "delta": num.sign_width,
+            "h": self.spec.h, "dt": self.dt,
+        }
+        prefix, opts = _options(scene, "rheology")
+        self.viscous = ViscousStep(self.V, self.bc, self.m, facet_tags, params, prefix, opts)
+        self._build_overburden()
+        self._u_fric = fem.Function(self.V)
+
+    def _build_overburden(self) -> None:
         counts = structured_counts(self.spec)
         dy = self.spec.height / counts["ny"]
         row = np.clip((self._xc[:, 1] / dy).astype(np.int64), 0, counts["ny"] - 1)
         self._overburden = Overburden(self.bins.index, row, (counts["nx"], counts["ny"]), dy,
                                       self.comm)
         self._dy = dy
-        self._u_fric = fem.Function(self.V)
 
     def _friction_pressure(self, p_owned: np.ndarray) -> np.ndarray:
         """Pressure that loads friction (Pa, owned cells): p, or the overburden where larger."""
@@ -463,7 +517,8 @@ class FEMSolver:
             "h": self.spec.h,
             "grid": [counts["nx"], counts["ny"]],
             "ranks": self.comm.size,
-            "friction": "projection" if self.friction is not None else "none",
+            "friction": ("projection" if self.friction is not None
+                         else "regularised" if self.viscous is not None else "none"),
         }
 
     def paraview_writer(self, out):
@@ -490,11 +545,12 @@ class FEMSolver:
         uk = self.u.x.array.copy()
         pk = self.p.x.array[: self._nq].copy()
         lam = self._lam
-        friction = self.friction
-        if friction is not None:
-            friction.set_masses((self.inner / mass)[: self._nv])
+        friction, viscous = self.friction, self.viscous
+        if friction is not None or viscous is not None:
             half_weight = 0.5 * self.gamma * self.c.x.array[: self._nq] * (-self.gy) * self._dy
             p_load = self._friction_pressure(pk)
+        if friction is not None:
+            friction.set_masses((self.inner / mass)[: self._nv])
         tim["friction"] = 0.0
         for k in range(1, MAX_ITERATIONS + 1):
             self.u_k.x.array[:] = uk
@@ -514,10 +570,16 @@ class FEMSolver:
                 us = self._u_fric.x.array - gp  # the friction impulse, without the pressure
                 info.friction_iterations += res.iterations
                 tim["friction"] += time.perf_counter() - tf
+            if viscous is not None:  # the tensor form: implicit viscous step, η of the iterate
+                tf = time.perf_counter()
+                us = self._viscous_step(U0, uk, pk, p_load, half_weight, mass,
+                                        k <= self.picard)
+                info.friction_iterations += 1
+                tim["friction"] += time.perf_counter() - tf
             self.u_hat.x.array[:] = us  # the LCP's predicted velocity
             un, pk, lcp_it = self._pressure(us, pk)
             info.lcp_iterations += lcp_it
-            if friction is not None:
+            if friction is not None or viscous is not None:
                 p_load = self._friction_pressure(pk)
             moving = self._upwind(sides, un) > EMPTY * self.c_star
             change = self._max((np.abs(un - uk) / self.length)[: self._nv][moving[: self._nv]])
@@ -588,6 +650,44 @@ class FEMSolver:
                                  self.t, self.n, "u")
         self.u_hat.x.array[:nv] = self._sol.getArray(readonly=True)
         self.u_hat.x.scatter_forward()
+
+    def _viscous_step(self, U0, uk, pk, p_load, half_weight, mass, update: bool
+                      ) -> np.ndarray:
+        """(M/Δt + K(η) + W(β)) (U + G p) = M (Û + G p)/Δt.
+
+        The pressure correction G p = D Bᵀp of the last iterate is added before and removed
+        after the viscous solve (as for the friction projection): the viscosity then acts on
+        the velocity the packing will leave, not on the predictor's uniform fall.
+
+        η and β are those of the last iterate (u_k, p_k), updated (``update``) in the first
+        :data:`PICARD_ITERATIONS` iterations of step (xi) and then frozen, so that the later
+        iterations converge the packing with one factorisation. Measured on the launched
+        block (tests/fem/test_tensor_rheology.py, deceleration against g tan φ = 4.785
+        m/s²): one update per step (η of the last time step) 5.82 — material newly reaching
+        the bed sticks with β = μp/δ_w and drags the block through η_max; 2 updates 4.81,
+        3: 4.77, 5: 4.74; updating in every iteration 4.77 but the Picard iterates of the
+        regularised law then oscillate at the block's ends and step (xi) runs to its 50
+        iterations (10× the cost).
+        """
+        gp = self._correction(pk)
+        nv = self._nv
+        m_dt = (self.inner * mass / self.dt)[:nv]
+        if update:
+            self._u_fric.x.array[:] = uk
+            self.viscous.update(self._u_fric, p_load, self.c.x.array[: self._nq],
+                                half_weight, m_dt)
+        sol, reason = self.viscous.solve(m_dt * (U0 + gp)[:nv])
+        if reason < 0:
+            raise SolverDiverged(f"viscous step: KSP diverged (reason {reason})",
+                                 self.t, self.n, "u")
+        self._u_fric.x.array[:nv] = sol
+        self._u_fric.x.scatter_forward()
+        us = self._u_fric.x.array - gp
+        # the direct solve leaves round-off (1e-17 m/s) where the velocity is zero, e.g. on a
+        # facet between a resting cell and an empty one; its sign would pick the donor of the
+        # packing weights and of the transport, so that runs differing by round-off (serial
+        # and parallel LU) part at a discrete event: snap it to the exact zero
+        return np.where(np.abs(us) < ROUND_OFF_SPEED * self.length, 0.0, us)
 
     def _pressure(self, U_hat, p_owned) -> tuple[np.ndarray, np.ndarray, int]:
         """(vi) the packing LCP for the weights of the current iterate; returns U(p), p."""
