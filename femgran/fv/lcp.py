@@ -55,6 +55,7 @@ def solve_box_qp(
     tridiagonal: bool = False,
     grad_tol: float | None = None,
     cache: dict | None = None,
+    permc_spec: str | None = None,
 ) -> BoxQPResult:
     """Minimise ½ xᵀAx + bᵀx subject to lower <= x <= upper (A symmetric positive definite).
 
@@ -78,6 +79,8 @@ def solve_box_qp(
         cache: a dict kept by the caller between calls: the sparse factorisation of the last
             free-set matrix is reused when the matrix and the free set are unchanged (the
             common case near convergence of an outer iteration).
+        permc_spec: SuperLU's column ordering of the free-set factorisations (None: SciPy's
+            default, COLAMD); ``"MMD_AT_PLUS_A"`` suits matrices of symmetric pattern.
 
     Returns:
         A :class:`BoxQPResult`.
@@ -111,7 +114,7 @@ def solve_box_qp(
             if tridiagonal:
                 x[free] = _solve_tridiagonal_subset(diag, sup, np.nonzero(free)[0], rhs)
             else:
-                x[free] = _sparse_free_solve(A, free, rhs, cache)
+                x[free] = _sparse_free_solve(A, free, rhs, cache, permc_spec)
     grad = A @ x + b
     if grad_tol is not None:
         err = _kkt_error(x, grad, lower, upper, np.ones_like(diag), 1.0)
@@ -122,7 +125,7 @@ def solve_box_qp(
     return BoxQPResult(x, grad, it, bool(converged), float(err))
 
 
-def _sparse_free_solve(A, free, rhs, cache):
+def _sparse_free_solve(A, free, rhs, cache, permc_spec=None):
     """Solve A[free][:, free] x = rhs with SuperLU, reusing the factorisation from ``cache``."""
     if free.sum() == 1:
         return rhs / A[free][:, free].toarray()[0, 0]
@@ -131,7 +134,8 @@ def _sparse_free_solve(A, free, rhs, cache):
         key = (hash(free.tobytes()), hash(A.data.tobytes()), hash(A.indices.tobytes()))
         if cache.get("key") == key:
             return cache["lu"].solve(rhs)
-    lu = spla.splu(A[free][:, free].tocsc())
+    sub = A[free][:, free].tocsc()
+    lu = spla.splu(sub) if permc_spec is None else spla.splu(sub, permc_spec=permc_spec)
     if cache is not None:
         cache["key"], cache["lu"] = key, lu
     return lu.solve(rhs)

@@ -14,7 +14,11 @@ __all__ = ["FVParaView"]
 
 
 class FVParaView:
-    """Writes c, p, the cell-averaged solid velocity and its magnitude as cell data."""
+    """Writes c, p, the solid's cell-averaged velocity and speed, and the fluid's, as cell data.
+
+    With a fluid: its cell-averaged velocity ``u_fluid`` and pressure ``p_fluid``; with k–ε
+    also ``k``, ``epsilon`` and the eddy viscosity ``mu_t``.
+    """
 
     def __init__(self, solver, out: Path):
         self.folder = Path(out) / "fields"
@@ -35,6 +39,16 @@ class FVParaView:
         vel = np.stack([uc.T.ravel(), vc.T.ravel(), np.zeros(gr.n_cells)], axis=1)
         img.cell_data["u_solid"] = vel
         img.cell_data["speed_solid"] = np.linalg.norm(vel, axis=1)
+        fluid = getattr(solver, "fluid", None)
+        if fluid is not None:
+            wc, zc = fluid.cell_velocity()
+            img.cell_data["u_fluid"] = np.stack([wc.T.ravel(), zc.T.ravel(),
+                                                 np.zeros(gr.n_cells)], axis=1)
+            img.cell_data["p_fluid"] = fluid.p0.T.ravel()
+            if fluid.turbulence is not None:
+                img.cell_data["k"] = fluid.turbulence.k.T.ravel()
+                img.cell_data["epsilon"] = fluid.turbulence.epsilon.T.ravel()
+                img.cell_data["mu_t"] = fluid.turbulence.eddy_viscosity(solver.c).T.ravel()
         name = f"fields_{len(self.entries):05d}.vti"
         img.save(str(self.folder / name))
         self.entries.append((solver.t, f"fields/{name}"))

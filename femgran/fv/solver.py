@@ -1,6 +1,9 @@
 """The finite-volume reference: the thesis's staggered-grid scheme (Appendix, §3.2).
 
-One solid species, dry (optionally with the collisional stress of the two-phase model).
+One solid species, dry (optionally with the collisional stress of the two-phase model), with
+the buoyancy of a fluid at rest, or in a moving fluid (``physics.fluid = "laminar"`` or
+``"k-epsilon"``: the two-phase model 2.25–2.27 with 2.14–2.16, the fluid's sub-steps in
+:mod:`femgran.fv.fluid` and :mod:`femgran.fv.turbulence`).
 
 One time step, as the thesis's steps (i)–(xi) with its set-valued parts solved as what they are:
 
@@ -65,6 +68,8 @@ FRICTION_TOL = 1.0e-4
 PACKING_TOL = 1.0e-10
 #: Allowed excess of kinetic energy over the potential energy released, as a fraction of M g h0.
 ENERGY_TOL = 2.0e-2
+#: Fluid models with fluid unknowns (a fluid velocity and pressure).
+MOVING_FLUIDS = ("laminar", "k-epsilon")
 
 
 class _CourantExceeded(Exception):
@@ -102,6 +107,7 @@ class StepInfo:
     friction_iterations: int = 0
     timings: dict[str, float] = field(default_factory=dict)
     substeps: int = 1
+    frozen_faces: int = 0  # with a fluid: faces whose solid face value was frozen (donor cycling)
 
 
 def check_supported(scene: Scene) -> None:
@@ -111,11 +117,6 @@ def check_supported(scene: Scene) -> None:
         errors.append(
             "geometry.slope: the fv backend's staggered grid is the rectangular channel; use"
             " --backend fem for a sloped bed, or geometry.gravity_angle for rotated gravity"
-        )
-    if scene.physics.fluid not in ("none", "buoyancy"):
-        errors.append(
-            f"physics.fluid: {scene.physics.fluid!r} is not in the fv backend yet (dry or"
-            " buoyancy-only scenes); use --set physics.fluid=none or buoyancy"
         )
     if len(scene.species) != 1 or scene.initial.split_fraction is not None:
         errors.append("species: the fv backend solves one solid species (binary: issue 6)")
@@ -131,13 +132,16 @@ def check_supported(scene: Scene) -> None:
 
 
 class FVSolver:
-    """The thesis's staggered finite-volume scheme for a dry monodisperse scene.
+    """The thesis's staggered finite-volume scheme for a monodisperse scene, dry or in a fluid.
 
     Attributes:
         grid: the staggered grid.
         c: volume fraction, (nx, ny).
         u, v: face velocities (m/s), (nx + 1, ny) and (nx, ny + 1), walls zero.
         p: packing pressure (Pa), (nx, ny).
+        fluid: the ambient fluid's state and sub-steps (:class:`~femgran.fv.fluid.FluidPhase`)
+            for ``physics.fluid = "laminar"`` or ``"k-epsilon"``, else None (no fluid unknowns,
+            no fluid solve).
         t: simulated time (s); n: steps taken.
     """
 
@@ -171,6 +175,12 @@ class FVSolver:
         buoy = scene.fluid.density / sp_.density if scene.physics.fluid == "buoyancy" else 0.0
         self.gx = g * math.sin(alpha) * (1.0 - buoy)
         self.gy = -g * math.cos(alpha) * (1.0 - buoy)
+        # the gravity of the grains' weight (potential energy, overburden, bed-link load): the
+        # momentum's gravity, but reduced in a moving fluid, whose pressure carries γ0 g
+        self.weight_gx, self.weight_gy = self.gx, self.gy
+        if scene.physics.fluid in MOVING_FLUIDS:
+            red = 1.0 - scene.fluid.density / sp_.density
+            self.weight_gx, self.weight_gy = self.gx * red, self.gy * red
         xc, yc = self.grid.cell_centres()
         (self.c,) = initial_fractions(scene, xc, yc)
         self.u = np.zeros((self.grid.nx + 1, self.grid.ny))
@@ -181,6 +191,11 @@ class FVSolver:
         self.mass0 = self.mass()
         self._lcp_cache: dict = {}
         self._lam = (None, None)  # friction impulses of the last step (warm start)
+        self.fluid = None
+        if scene.physics.fluid in MOVING_FLUIDS:
+            from femgran.fv.fluid import FluidPhase
+
+            self.fluid = FluidPhase(self)
 
     # ------------------------------------------------------------------------------------------
     # Diagnostics of the state (pure functions of it)
@@ -193,21 +208,26 @@ class FVSolver:
         return self.c.sum(axis=1) * self.grid.dy / self.c_star
 
     def kinetic_energy(self) -> float:
-        """Kinetic energy of the moving material per metre of depth (J/m), face masses by donor."""
+        """Kinetic energy per metre of depth (J/m): solid (face masses by donor) and fluid."""
         gr = self.grid
         ui, vi = self.u[1:-1, :], self.v[:, 1:-1]
         mu = self.gamma * gr.upwind_u(self.c, ui) * gr.cell_volume
         mv = self.gamma * gr.upwind_v(self.c, vi) * gr.cell_volume
-        return float(0.5 * (np.sum(mu * ui**2) + np.sum(mv * vi**2)))
+        ke = float(0.5 * (np.sum(mu * ui**2) + np.sum(mv * vi**2)))
+        if self.fluid is not None:
+            ke += self.fluid.kinetic_energy(gr, self.c)
+        return ke
 
     def potential_energy(self) -> float:
         """Potential energy −∫ ρ g·x dV per metre of depth (J/m), relative to the origin.
 
-        With buoyancy the weight is the reduced one, c (γ − γ0) g.
+        With a fluid (buoyancy or laminar) the weight is the reduced one, c (γ − γ0) g: the
+        mixture's, up to a constant, since c0 = 1 − c.
         """
         xc, yc = self.grid.cell_centres()
         rho = self.gamma * self.c
-        return float(-np.sum(rho * (self.gx * xc + self.gy * yc)) * self.grid.cell_volume)
+        return float(-np.sum(rho * (self.weight_gx * xc + self.weight_gy * yc))
+                     * self.grid.cell_volume)
 
     def max_speed(self) -> float:
         """Largest face speed where material moves (donor c above 1 % of c*) (m/s)."""
@@ -243,13 +263,17 @@ class FVSolver:
     def describe(self) -> dict:
         """Run-contract metadata of the discretisation."""
         gr = self.grid
-        return {
+        out = {
             "cells": gr.n_cells,
             "dofs": gr.n_cells * 2 + gr.n_u + gr.n_v,
             "grid": [gr.nx, gr.ny],
             "dx": gr.dx,
             "friction": self.num.friction,
         }
+        if self.fluid is not None:
+            out["dofs"] += self.fluid.dofs(gr)
+            out["fluid"] = self.scene.physics.fluid
+        return out
 
     def paraview_writer(self, out):
         """A writer of the cell fields as a ParaView time series (VTK image data + .pvd)."""
@@ -274,7 +298,10 @@ class FVSolver:
 
     def _advance(self, dt: float, level: int) -> StepInfo:
         state = (self.c, self.u.copy(), self.v.copy(), self.p, self._lam, self.t, self.n)
+        fluid_state = self.fluid.save() if self.fluid is not None else None
         try:
+            if self.fluid is not None:
+                return self.fluid.step(self, dt)
             return self._step(dt)
         except _CourantExceeded as exc:
             if level >= self.num.max_halvings:
@@ -282,6 +309,8 @@ class FVSolver:
                     f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
                     self.t, self.n, "c", _where(self.grid, exc.cell)) from None
             self.c, self.u, self.v, self.p, self._lam, self.t, self.n = state
+            if self.fluid is not None:
+                self.fluid.restore(fluid_state)
             first = self._advance(0.5 * dt, level + 1)
             n = self.n
             second = self._advance(0.5 * dt, level + 1)
@@ -295,6 +324,7 @@ class FVSolver:
                 timings={k: first.timings.get(k, 0) + second.timings.get(k, 0)
                          for k in set(first.timings) | set(second.timings)},
                 substeps=first.substeps + second.substeps,
+                frozen_faces=first.frozen_faces + second.frozen_faces,
             )
             return merged
 
@@ -366,18 +396,7 @@ class FVSolver:
             info.converged = False
         # (viii) donor-cell transport with the corrected velocities
         t3 = time.perf_counter()
-        # faces with (almost) no material on either side carry no momentum: reset them, or
-        # massless velocities grow without bound; a face with material on one side only keeps
-        # its velocity (the top half of a falling top cell moves with it)
-        uk = np.where(gr.to_u(c_old) > EMPTY * self.c_star, uk, 0.0)
-        vk = np.where(gr.to_v(c_old) > EMPTY * self.c_star, vk, 0.0)
-        flux_u = uk * gr.upwind_u(c_old, uk)
-        flux_v = vk * gr.upwind_v(c_old, vk)
-        courant = np.where(c_old > 0, _outflow_courant(gr, uk, vk, dt), 0.0)
-        if courant.max() > 1.0 + 1e-9:
-            at = np.unravel_index(np.argmax(courant), courant.shape)
-            raise _CourantExceeded(float(courant.max()), at)
-        c_new = c_old - dt / gr.cell_volume * gr.divergence(flux_u, flux_v)
+        c_new, uk, vk = self._transport(c_old, uk, vk, dt)
         tim["transport"] = time.perf_counter() - t3
         self.t += dt
         self.n += 1
@@ -388,6 +407,30 @@ class FVSolver:
         self.p = pk
         self._lam = (lam_u, lam_v)
         return info
+
+    def _transport(self, c_old, uk, vk, dt, faces=None):
+        """(viii) Donor-cell transport of c; returns c and the velocities that carried it.
+
+        ``faces`` replaces the donor values at the faces (the two-phase step freezes some);
+        raises _CourantExceeded when an outflow would take more than a cell holds.
+        """
+        gr = self.grid
+        # faces with (almost) no material on either side carry no momentum: reset them, or
+        # massless velocities grow without bound; a face with material on one side only keeps
+        # its velocity (the top half of a falling top cell moves with it)
+        uk = np.where(gr.to_u(c_old) > EMPTY * self.c_star, uk, 0.0)
+        vk = np.where(gr.to_v(c_old) > EMPTY * self.c_star, vk, 0.0)
+        if faces is None:
+            flux_u = uk * gr.upwind_u(c_old, uk)
+            flux_v = vk * gr.upwind_v(c_old, vk)
+        else:
+            flux_u, flux_v = uk * faces[0], vk * faces[1]
+        courant = np.where(c_old > 0, _outflow_courant(gr, uk, vk, dt), 0.0)
+        if courant.max() > 1.0 + 1e-9:
+            at = np.unravel_index(np.argmax(courant), courant.shape)
+            raise _CourantExceeded(float(courant.max()), at)
+        c_new = c_old - dt / gr.cell_volume * gr.divergence(flux_u, flux_v)
+        return c_new, uk, vk
 
     def _predict(self, m_u, m_v, u_old, v_old, uk, vk, fluxes, p_load, coll=None):
         """Both momentum predictors without pressure (and without projected friction)."""
@@ -406,7 +449,7 @@ class FVSolver:
         if self.num.friction_pressure == "packing":
             return p
         # overburden: weight of the grains above each cell centre (column sum from the top)
-        w = self.gamma * self.c * (-self.gy) * self.grid.dy
+        w = self.gamma * self.c * (-self.weight_gy) * self.grid.dy
         above = np.cumsum(w[:, ::-1], axis=1)[:, ::-1] - 0.5 * w
         return np.maximum(p, above)
 
@@ -608,26 +651,33 @@ class FVSolver:
         if links is self.grid.links_u():
             nxu, ny = self.grid.nx - 1, self.grid.ny
             bed = np.arange(nxu) * (ny + 1)  # first link of every chain
-            w = self.gamma * self.c * (-self.gy) * self.grid.dy
+            w = self.gamma * self.c * (-self.weight_gy) * self.grid.dy
             p = p.copy()
             p[bed] += 0.25 * (w[:-1, 0] + w[1:, 0])
         return p
 
-    def _check_energy(self, c, u, v):
+    def _check_energy(self, c, u, v, fluid=None):
         """Stop on energy growth.
 
         The kinetic energy may not exceed the initial one plus the potential energy released:
-        gravity is the only source of work in a dry closed box.
+        gravity is the only source of work in a closed box (in a fluid, the viscous stress and
+        the drag only dissipate).
         """
         if not hasattr(self, "_pe0"):
             self._pe0 = self.potential_energy() + self.kinetic_energy()
-            self._scale = self.mass0 * abs(self.gy) * self.scene.h0 + self.kinetic_energy()
+            self._scale = self.mass0 * abs(self.weight_gy) * self.scene.h0 + self.kinetic_energy()
         c_old, u_old, v_old = self.c, self.u[1:-1, :].copy(), self.v[:, 1:-1].copy()
         self.c, self.u[1:-1, :], self.v[:, 1:-1] = c, u, v
+        if fluid is not None:
+            fl = self.fluid
+            w_old, z_old = fl.u0[1:-1, :].copy(), fl.v0[:, 1:-1].copy()
+            fl.u0[1:-1, :], fl.v0[:, 1:-1] = fluid[0], fluid[1]
         try:
             ke, released = self.kinetic_energy(), self._pe0 - self.potential_energy()
         finally:
             self.c, self.u[1:-1, :], self.v[:, 1:-1] = c_old, u_old, v_old
+            if fluid is not None:
+                fl.u0[1:-1, :], fl.v0[:, 1:-1] = w_old, z_old
         if ke > released + ENERGY_TOL * self._scale:
             raise SolverDiverged(
                 f"energy growth: kinetic energy {ke:.4g} J/m exceeds the potential energy"
@@ -673,10 +723,13 @@ class FVSolver:
         p[cand] = res.x
         return p.reshape(pk.shape), res.iterations
 
-    def _check(self, c, u, v, p):
+    def _check(self, c, u, v, p, fluid=None):
         gr = self.grid
-        self._check_energy(c, u, v)
-        for name, arr in (("c", c), ("u", u), ("v", v), ("p", p)):
+        self._check_energy(c, u, v, fluid)
+        fields = [("c", c), ("u", u), ("v", v), ("p", p)]
+        if fluid is not None:
+            fields += [("u0", fluid[0]), ("v0", fluid[1]), ("p0", fluid[2])]
+        for name, arr in fields:
             if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(arr))[0]
                 raise SolverDiverged("non-finite value", self.t, self.n, name, _where(gr, bad))

@@ -187,8 +187,8 @@ def test_frictionless_front_speed_is_free_fall_speed():
 
 
 def test_unsupported_physics_is_refused_before_solving():
-    with pytest.raises(SceneError, match="physics.fluid: 'k-epsilon' is not in the fv backend"):
-        FVSolver(scenes.get("set1"))
+    with pytest.raises(SceneError, match="physics.rheology: the fv backend has constant"):
+        FVSolver(scenes.get("set1", ["physics.rheology=mu_i"]))
     with pytest.raises(SceneError, match="geometry.slope: the fv backend"):
         FVSolver(scenes.get("sloped-set1", ["physics.coulomb=thesis"]))
 
