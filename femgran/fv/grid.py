@@ -110,11 +110,11 @@ class Grid:
 
     def div_u_sides(self) -> tuple[sp.csr_matrix, sp.csr_matrix]:
         """:meth:`div_u` split into the rows of the cell west (−) and east (+) of each face."""
-        return self._cached("_dus", lambda: _split_sides(self.div_u(), self.n_u, self.ny, 1))
+        return self._cached("_dus", lambda: _split_sides(self.div_u()))
 
     def div_v_sides(self) -> tuple[sp.csr_matrix, sp.csr_matrix]:
         """:meth:`div_v` split into the rows of the cell south (−) and north (+) of each face."""
-        return self._cached("_dvs", lambda: _split_sides(self.div_v(), self.n_v, 1, 1))
+        return self._cached("_dvs", lambda: _split_sides(self.div_v()))
 
     def _cached(self, name, build):
         cache = self.__dict__.setdefault("_cache", {})
@@ -238,7 +238,7 @@ def _links(a, b, cells, n_dofs, area, n_cells) -> Links:
     return Links(a=a, b=b, C=C, cells=cells, area=area, mean=mean)
 
 
-def _split_sides(div: sp.csr_matrix, n_faces: int, _stride: int, _unused: int):
+def _split_sides(div: sp.csr_matrix):
     """Split a face→cell divergence into its two sides.
 
     The lower-index cell (west/south neighbour) sees the face as outflow (+), the higher-index
