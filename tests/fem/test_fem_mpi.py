@@ -2,17 +2,11 @@
 masses, front position, largest and corner pressure and kinetic energy to 1e-8 relative, on
 the resting layer, on a short frictionless dam break and on one with Coulomb friction."""
 
-import json
-import os
-import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
-MPIEXEC = Path(sys.executable).parent / "mpiexec"
+from _ranks import MPIEXEC, run_on_ranks
 
 SCRIPT = textwrap.dedent(
     """
@@ -61,17 +55,7 @@ SCRIPT = textwrap.dedent(
 
 
 def _run(tmp_path, ranks):
-    script = tmp_path / "fem_on_ranks.py"
-    script.write_text(SCRIPT)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)}
-    cmd = [sys.executable, str(script)]
-    if ranks > 1:
-        cmd = [str(MPIEXEC), "-n", str(ranks)] + cmd
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env,
-                          cwd=tmp_path)
-    assert done.returncode == 0, done.stderr[-3000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return run_on_ranks(tmp_path, SCRIPT, "fem_on_ranks.py", ranks)
 
 
 @pytest.mark.mpi

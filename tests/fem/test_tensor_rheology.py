@@ -18,16 +18,13 @@ Found, not asserted: the same wall-to-wall layer tilted 30° (above φ) reaches 
 and slows to 1e-3 m/s by 0.4 s with the tensor form (the thesis form slides, > 0.05 m/s).
 """
 
-import json
 import math
-import os
-import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _ranks import MPIEXEC, run_on_ranks
 from test_friction import _block, _mean_velocity, _unit_x, friction_layer
 from test_ladder import bounds_and_mass, dam_break, min_c
 
@@ -39,8 +36,6 @@ from femgran.run import run
 G = 9.81
 TAN26 = math.tan(math.radians(26.0))
 TENSOR = ["physics.coulomb=tensor", "numerics.fem.friction=regularised"]
-ROOT = Path(__file__).resolve().parents[2]
-MPIEXEC = Path(sys.executable).parent / "mpiexec"
 
 
 def test_tensor_scenes_build_the_viscous_step_and_the_default_is_unchanged():
@@ -227,17 +222,7 @@ SCRIPT = textwrap.dedent(
 
 
 def _run_script(tmp_path, ranks):
-    script = tmp_path / "tensor_on_ranks.py"
-    script.write_text(SCRIPT)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)}
-    cmd = [sys.executable, str(script)]
-    if ranks > 1:
-        cmd = [str(MPIEXEC), "-n", str(ranks)] + cmd
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env,
-                          cwd=tmp_path)
-    assert done.returncode == 0, done.stderr[-3000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return run_on_ranks(tmp_path, SCRIPT, "tensor_on_ranks.py", ranks)
 
 
 @pytest.mark.mpi
