@@ -201,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_demo)
     sp = sub.add_parser("run", help="simulate a scene")
     _add_scene_args(sp)
-    sp.add_argument("--backend", default="fv", help="fv (finite-volume reference)")
+    sp.add_argument("--backend", default="fv", help="fv (finite-volume reference) or fem")
     sp.add_argument("--out", help="output folder (default results/NAME-BACKEND)")
     sp.add_argument("--no-progress", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_run)

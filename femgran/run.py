@@ -119,7 +119,7 @@ def run(
 
     Args:
         scene: a validated scene.
-        backend: a key of :data:`BACKENDS` (``"fv"``; ``"fem"`` when it lands).
+        backend: a key of :data:`BACKENDS`: ``"fv"`` (finite-volume reference) or ``"fem"``.
         out: output folder for summary.json, timeseries.csv, ParaView files and PNGs.
         progress: show a progress bar (rank 0).
         solver: an already built solver (to continue a run); built from the scene otherwise.
