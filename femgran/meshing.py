@@ -38,6 +38,7 @@ from typing import Any
 import dolfinx
 import dolfinx.io
 import dolfinx.io.gmsh
+import dolfinx.mesh
 import numpy as np
 from dolfinx.mesh import CellType, Mesh
 from mpi4py import MPI
@@ -406,6 +407,7 @@ def create_mesh(
     spec: ChannelSpec,
     comm: MPI.Comm = MPI.COMM_WORLD,
     msh_path: Path | str | None = None,
+    ghost_mode: dolfinx.mesh.GhostMode | None = None,
 ) -> dolfinx.io.gmsh.MeshData:
     """Build the channel with gmsh on rank 0 and distribute it over ``comm``.
 
@@ -416,6 +418,8 @@ def create_mesh(
         spec: The channel; validated on every rank before any gmsh call.
         comm: Communicator of the mesh.
         msh_path: If given, rank 0 also writes the gmsh model to this ``.msh`` file.
+        ghost_mode: Ghost cells of the distributed mesh (DOLFINx's default, none, when not
+            given); forms with interior-facet integrals need ``GhostMode.shared_facet``.
 
     Returns:
         The DOLFINx mesh data: ``mesh`` (2D, gdim 2), ``cell_tags`` (all :data:`CELL_TAG`),
@@ -449,7 +453,10 @@ def create_mesh(
             raise error
         if message is not None:
             raise RuntimeError(f"gmsh failed on rank {root}: {message}")
-        return dolfinx.io.gmsh.model_to_mesh(model, comm, root, gdim=2)
+        if ghost_mode is None:
+            return dolfinx.io.gmsh.model_to_mesh(model, comm, root, gdim=2)
+        partitioner = dolfinx.mesh.create_cell_partitioner(ghost_mode, 2)
+        return dolfinx.io.gmsh.model_to_mesh(model, comm, root, gdim=2, partitioner=partitioner)
 
 
 def _owned(mesh: Mesh, dim: int) -> np.ndarray:

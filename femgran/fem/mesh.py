@@ -1,10 +1,8 @@
 """The FEM channel mesh: :mod:`femgran.meshing`'s gmsh channel, distributed with shared facets.
 
 The FEM scheme integrates over interior facets (``dS``: donor-cell fluxes, the packing operator,
-the transverse momentum fluxes), so a facet on a process boundary must see both of its cells.
-:func:`femgran.meshing.create_mesh` distributes without ghost cells (DOLFINx's default), so
-this module builds the same gmsh model (:func:`femgran.meshing.build_gmsh_model`) and
-distributes it with ``GhostMode.shared_facet``. On one rank both meshes are identical.
+the transverse momentum fluxes), so a facet on a process boundary must see both of its cells:
+the mesh is distributed with ``GhostMode.shared_facet``. On one rank it is the plain mesh.
 
 It also holds :class:`ColumnBins`, the regular x grid on which the deposit profile
 h(x) = ∫ c dy / c* is sampled.
@@ -12,7 +10,6 @@ h(x) = ∫ c dy / c* is sampled.
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import dolfinx.io.gmsh
@@ -26,40 +23,16 @@ __all__ = ["ColumnBins", "channel_mesh"]
 
 
 def channel_mesh(spec: meshing.ChannelSpec, comm: MPI.Comm) -> dolfinx.io.gmsh.MeshData:
-    """Build the channel of ``spec`` on rank 0 and distribute it with shared-facet ghosts.
-
-    Collective. Errors raised by gmsh on rank 0 are raised on every rank, as in
-    :func:`femgran.meshing.create_mesh`.
+    """The channel of ``spec`` distributed with shared-facet ghosts (collective).
 
     Args:
-        spec: The channel (validated here).
+        spec: The channel (validated by :func:`femgran.meshing.create_mesh`).
         comm: Communicator of the mesh.
 
     Returns:
         DOLFINx mesh data with ``mesh`` and ``facet_tags`` (:data:`femgran.meshing.TAGS`).
     """
-    spec.validate()
-    root = 0
-    model_name = "femgran-fem-channel"
-    session = meshing.gmsh_session(model_name) if comm.rank == root else contextlib.nullcontext()
-    with session:
-        error = None
-        model = None
-        if comm.rank == root:
-            import gmsh
-
-            model = gmsh.model
-            try:
-                meshing.build_gmsh_model(spec, name=model_name)
-            except Exception as exc:  # re-raised below, after the other ranks have heard
-                error = exc
-        message = comm.bcast(None if error is None else f"{type(error).__name__}: {error}", root)
-        if error is not None:
-            raise error
-        if message is not None:
-            raise RuntimeError(f"gmsh failed on rank {root}: {message}")
-        partitioner = dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet, 2)
-        return dolfinx.io.gmsh.model_to_mesh(model, comm, root, gdim=2, partitioner=partitioner)
+    return meshing.create_mesh(spec, comm, ghost_mode=dolfinx.mesh.GhostMode.shared_facet)
 
 
 class ColumnBins:

@@ -459,13 +459,17 @@ class FVSolver:
         west = np.maximum.reduce([F, D + 0.5 * F, np.zeros_like(F)])
         return east, west
 
-    def _link_diffusion(self, vel, links: Links, p_fric, tan_phi, tan_phi_wall, shape):
+    def _link_tan(self, links: Links) -> np.ndarray:
+        """Friction coefficient of every link: tan φ inside, the wall's (inf: no-slip) at walls."""
+        return np.where(links.b >= 0, self.tan_phi, self.tan_phi_wall)
+
+    def _link_diffusion(self, vel, links: Links, p_fric):
         """Regularised-sign Coulomb shear as link conductances (kg/s): τ = p tanφ S_δ(Δu)."""
         flat = vel.ravel()
         ua = flat[links.a]
         ub = np.where(links.b >= 0, flat[np.maximum(links.b, 0)], 0.0)
         p_link = self._link_load(p_fric, links)
-        tan = np.where(links.b >= 0, tan_phi, tan_phi_wall)
+        tan = self._link_tan(links)
         stiff = 1.0e6 * self.gamma * self.c_star * self.grid.cell_volume / self._h
         cond = np.where(np.isinf(tan), 0.0, tan) * p_link * links.area / np.sqrt(
             (ua - ub) ** 2 + self.num.sign_width**2)
@@ -555,8 +559,7 @@ class FVSolver:
         aN, aS = self._hybrid(Fn, Dn)[0], self._hybrid(Fs, Ds)[1]
         extra = None
         if self.num.friction == "regularised":
-            extra = self._link_diffusion(uk, gr.links_u(), p_fric, self.tan_phi,
-                                         self.tan_phi_wall, uk.shape)
+            extra = self._link_diffusion(uk, gr.links_u(), p_fric)
         b = m / self._h * u_old + m * self.gx
         if coll is not None:
             b = b + coll["source_u"]
@@ -582,8 +585,7 @@ class FVSolver:
         aN, aS = self._hybrid(Fn, Dn)[0], self._hybrid(Fs, Ds)[1]
         extra = None
         if self.num.friction == "regularised":
-            extra = self._link_diffusion(vk, gr.links_v(), p_fric, self.tan_phi,
-                                         self.tan_phi_wall, vk.shape)
+            extra = self._link_diffusion(vk, gr.links_v(), p_fric)
         b = m / self._h * v_old + m * self.gy
         if coll is not None:
             b = b + coll["source_v"]
@@ -626,7 +628,7 @@ class FVSolver:
         """Coulomb shear as bounded link impulses: min ½λᵀCM⁻¹Cᵀλ + λᵀCu*, |λ| <= Λ."""
         A, minv = op
         p_link = self._link_load(p_fric, links)
-        tan = np.where(links.b >= 0, self.tan_phi, self.tan_phi_wall)
+        tan = self._link_tan(links)
         finite = np.where(np.isinf(tan), 0.0, tan)
         bound = np.where(np.isinf(tan), np.inf, self._h * finite * p_link * links.area)
         if not np.any(bound > 0):
