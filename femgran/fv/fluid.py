@@ -336,6 +336,7 @@ class FluidPhase:
 
                     raise SolverDiverged("non-finite value", s.t, s.n, name)
             tim["turbulence"] = time.perf_counter() - t4
+        s._check_energy()
         return info
 
     # ------------------------------------------------------------------------------------------

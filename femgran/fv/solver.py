@@ -294,6 +294,9 @@ class FVSolver:
         is redone as two half steps, recursively ``numerics.fv.max_halvings`` times (0: never;
         the run then stops with the Courant number in the message).
         """
+        if not hasattr(self, "_pe0"):  # the energy budget, from the state the run starts with
+            self._pe0 = self.potential_energy() + self.kinetic_energy()
+            self._scale = self.mass0 * abs(self.weight_gy) * self.scene.h0 + self.kinetic_energy()
         return self._advance(self.dt, 0)
 
     def _advance(self, dt: float, level: int) -> StepInfo:
@@ -406,6 +409,7 @@ class FVSolver:
         self.u[1:-1, :], self.v[:, 1:-1] = uk, vk
         self.p = pk
         self._lam = (lam_u, lam_v)
+        self._check_energy()
         return info
 
     def _transport(self, c_old, uk, vk, dt, faces=None):
@@ -658,28 +662,14 @@ class FVSolver:
             p[bed] += 0.25 * (w[:-1, 0] + w[1:, 0])
         return p
 
-    def _check_energy(self, c, u, v, fluid=None):
-        """Stop on energy growth.
+    def _check_energy(self):
+        """Stop on energy growth of the current state.
 
         The kinetic energy may not exceed the initial one plus the potential energy released:
         gravity is the only source of work in a closed box (in a fluid, the viscous stress and
         the drag only dissipate).
         """
-        if not hasattr(self, "_pe0"):
-            self._pe0 = self.potential_energy() + self.kinetic_energy()
-            self._scale = self.mass0 * abs(self.weight_gy) * self.scene.h0 + self.kinetic_energy()
-        c_old, u_old, v_old = self.c, self.u[1:-1, :].copy(), self.v[:, 1:-1].copy()
-        self.c, self.u[1:-1, :], self.v[:, 1:-1] = c, u, v
-        if fluid is not None:
-            fl = self.fluid
-            w_old, z_old = fl.u0[1:-1, :].copy(), fl.v0[:, 1:-1].copy()
-            fl.u0[1:-1, :], fl.v0[:, 1:-1] = fluid[0], fluid[1]
-        try:
-            ke, released = self.kinetic_energy(), self._pe0 - self.potential_energy()
-        finally:
-            self.c, self.u[1:-1, :], self.v[:, 1:-1] = c_old, u_old, v_old
-            if fluid is not None:
-                fl.u0[1:-1, :], fl.v0[:, 1:-1] = w_old, z_old
+        ke, released = self.kinetic_energy(), self._pe0 - self.potential_energy()
         if ke > released + ENERGY_TOL * self._scale:
             raise SolverDiverged(
                 f"energy growth: kinetic energy {ke:.4g} J/m exceeds the potential energy"
@@ -726,8 +716,8 @@ class FVSolver:
         return p.reshape(pk.shape), res.iterations
 
     def _check(self, c, u, v, p, fluid=None):
+        """Finiteness and bounds of a step's new fields, before they replace the state."""
         gr = self.grid
-        self._check_energy(c, u, v, fluid)
         fields = [("c", c), ("u", u), ("v", v), ("p", p)]
         if fluid is not None:
             fields += [("u0", fluid[0]), ("v0", fluid[1]), ("p0", fluid[2])]

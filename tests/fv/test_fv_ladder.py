@@ -275,3 +275,12 @@ def test_buoyancy_only_gives_the_reduced_weight():
     g_reduced = G * (2500.0 - 1000.0) / 2500.0
     assert float((cloud.c * vc).sum() / cloud.c.sum()) == pytest.approx(-g_reduced * cloud.t,
                                                                        rel=1e-2)
+
+
+def test_energy_growth_is_caught():
+    """A state with more kinetic energy than gravity released stops with a clear message."""
+    sol = FVSolver(layer("boundary.solid_wall=free-slip"))
+    sol.step()
+    sol.u[1:-1, :][sol.grid.to_u(sol.c) > 0] = 5.0  # 5 m/s from nowhere
+    with pytest.raises(SolverDiverged, match="energy growth: kinetic energy"):
+        sol._check_energy()
