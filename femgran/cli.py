@@ -25,6 +25,14 @@ def _rank() -> int:
     return MPI.COMM_WORLD.rank
 
 
+def _size() -> int:
+    if "mpi4py" not in sys.modules:
+        return 1
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD.size
+
+
 def _say(*args, **kwargs) -> None:
     if _rank() == 0:
         print(*args, **kwargs, flush=True)
@@ -137,17 +145,32 @@ def cmd_mesh(args) -> int:
     return 0
 
 
+#: The demo's resolution, applied before the user's ``--set``: 2 cm cells, the default scene to
+#: rest in about 30 s with the FV backend on one core (``make demo``).
+DEMO_RESOLUTION = ("numerics.fv.dx=0.02", "numerics.fv.dt=0.005", "numerics.fem.h=0.02")
+
+
 def cmd_demo(args) -> int:
-    """The default scene's initial state: mesh, volume fraction, ParaView files and a PNG."""
+    """The default scene: its initial state (mesh, c, ParaView, PNG), then the collapse to rest."""
     from femgran.demo import initial_state
 
-    s = _scene(args)
+    s = scenes.resolve(args.scene, [*DEMO_RESOLUTION, *(args.set or [])])
     out = Path(args.out)
+    if not args.initial_only and args.backend == "fv" and _size() > 1:
+        _say("femgran demo: the fv backend is serial; under mpiexec use --backend fem or"
+             " --initial-only", file=sys.stderr)
+        return 2
     paths = initial_state(s, out)
     _say(describe_scene(s))
     for label, p in paths.items():
         _say(f"{label:<10} {p}")
-    return 0
+    if args.initial_only:
+        return 0
+    from femgran.run import run
+
+    _say(f"collapse with the {args.backend} backend until rest or t = {s.time.t_end:g} s:")
+    result = run(s, backend=args.backend, out=out / "collapse", progress=_rank() == 0)
+    return _report_run(result, out / "collapse")
 
 
 def cmd_run(args) -> int:
@@ -157,12 +180,20 @@ def cmd_run(args) -> int:
     s = _scene(args)
     out = Path(args.out or f"results/{s.name}-{args.backend}")
     result = run(s, backend=args.backend, out=out, progress=not args.no_progress and _rank() == 0)
+    return _report_run(result, out)
+
+
+def _seconds(t: float | None) -> str:
+    return "not at rest" if t is None else f"{t:.3g} s"
+
+
+def _report_run(result, out: Path) -> int:
     sm = result.summary
     _say(f"{sm['status']}: {sm['message']}")
     _say(
         f"x_F = {sm['x_front_final']:.4g} m, runout (x_inf - x0)/x0 = {sm['runout']:.3g},"
         f" u_F = {sm['front_speed_max']:.3g} m/s, h_e/h0 = {sm['h_e_over_h0']:.3g},"
-        f" time to rest = {sm['time_to_rest']} s"
+        f" time to rest = {_seconds(sm['time_to_rest'])}"
     )
     _say(
         f"{sm['cells']} cells, {sm['steps']} steps in {sm['wall_time_s']:.1f} s;"
@@ -195,9 +226,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scene_args(sp)
     sp.add_argument("--out", help="output folder (default results/mesh-NAME)")
     sp.set_defaults(func=cmd_mesh)
-    sp = sub.add_parser("demo", help="the default scene's initial state (mesh, c, ParaView, PNG)")
+    sp = sub.add_parser(
+        "demo", help="the default scene at 2 cm: initial state, then the collapse to rest"
+    )
     _add_scene_args(sp, default=scenes.DEFAULT)
     sp.add_argument("--out", default="results/demo", help="output folder")
+    sp.add_argument("--backend", default="fv", help="fv (finite-volume reference) or fem")
+    sp.add_argument(
+        "--initial-only", action="store_true", help="write the initial state only (no run)"
+    )
     sp.set_defaults(func=cmd_demo)
     sp = sub.add_parser("run", help="simulate a scene")
     _add_scene_args(sp)

@@ -160,7 +160,7 @@ def run(
             for k, v in info.timings.items():
                 timings[k] = timings.get(k, 0.0) + v
             if bar:
-                bar.update(solver.dt)
+                bar.update(max(0.0, min(solver.dt, bar.total - bar.n)))
             if solver.t >= next_out - 0.5 * solver.dt:
                 next_out += interval
                 row = rec.record(time.perf_counter() - wall0, info)

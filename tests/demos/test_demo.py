@@ -29,7 +29,7 @@ from femgran.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
-ARGS = ["demo", "--set", "numerics.fem.h=0.05"]
+ARGS = ["demo", "--initial-only", "--set", "numerics.fem.h=0.05"]
 X0, H0, C = 0.1, 0.3, 0.6
 L, H, DX = 1.5, 0.6, 0.05
 SOLID_VOLUME = X0 * H0 * C
@@ -189,3 +189,45 @@ def test_demo_on_two_ranks(tmp_path, demo):
         mesh = xdmf.read_mesh(name="mesh")
     assert mesh.topology.index_map(2).size_global == 360
     assert (out / "initial.png").read_bytes()[:8] == PNG_SIGNATURE
+
+
+def test_demo_runs_the_collapse_after_the_initial_state(tmp_path):
+    """``femgran demo`` without ``--initial-only``: the collapse runs and writes the run contract.
+
+    Tiny (5 cm cells, 0.3 s) so the test is quick; ``make demo`` runs the same to rest at 2 cm.
+    """
+    out = tmp_path / "demo"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = main(["demo", "--set", "numerics.fem.h=0.05", "--set", "numerics.fv.dx=0.05",
+                     "--set", "numerics.fv.dt=0.01", "--set", "time.t_end=0.3", "--out", str(out)])
+    assert code == 0
+    for name in FILES:
+        assert (out / name).exists(), name
+    run_dir = out / "collapse"
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["backend"] == "fv" and summary["status"] == "completed"
+    assert summary["dx"] == pytest.approx(0.05) and summary["dt"] == pytest.approx(0.01)
+    assert summary["t_end"] == pytest.approx(0.3)
+    assert summary["x_front_final"] > X0  # the column has begun to spread
+    assert abs(summary["mass_drift_rel"]) < 1e-12
+    for name in ("timeseries.csv", "fields.pvd", "front.png", "deposit.png", "state.png"):
+        assert (run_dir / name).exists(), name
+    assert f"wrote {run_dir}" in printed.getvalue()
+
+
+def test_demo_refuses_the_serial_fv_backend_under_mpi(tmp_path):
+    if not MPIEXEC.exists():
+        pytest.skip(f"no mpiexec beside {sys.executable}")
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p),
+    }
+    done = subprocess.run(
+        [str(MPIEXEC), "-n", "2", sys.executable, "-m", "femgran.cli", "demo", "--out",
+         str(tmp_path / "d")],
+        capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path,
+    )
+    assert done.returncode == 2
+    assert "the fv backend is serial" in done.stderr
+    assert not (tmp_path / "d").exists()  # refused before anything is written
