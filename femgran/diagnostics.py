@@ -102,3 +102,48 @@ def summarise(scene, series: dict[str, np.ndarray]) -> dict:
         "c_overshoot_max": float(np.max(series["c_overshoot"])),
         "front_speed_free_fall_ratio": u_f / math.sqrt(2 * g * scene.h0),
     }
+
+
+#: The constant-velocity regime: the front speed within this fraction of u_F (thesis §5.1.1).
+CONSTANT_VELOCITY_FRACTION = 0.8
+
+
+def front_phases(
+    t: np.ndarray, x_front: np.ndarray, fraction: float = CONSTANT_VELOCITY_FRACTION
+) -> dict[str, tuple[float, float]]:
+    """The acceleration, constant-velocity and deceleration regimes of the front (thesis §5.1.1).
+
+    The constant-velocity regime is the contiguous interval around the fastest sample in which
+    dx_F/dt stays at or above ``fraction`` u_F; acceleration is before it, deceleration after
+    (to the last sample). Speeds are differences over the samples, as in :func:`front_speed_max`.
+
+    Args:
+        t: sample times (s).
+        x_front: front positions (m).
+        fraction: share of u_F that counts as constant velocity.
+
+    Returns:
+        ``{"acceleration": (t0, t1), "constant_velocity": (t1, t2), "deceleration": (t2, t3)}``
+        in seconds; empty when there are fewer than two samples or the front never moves.
+    """
+    t, x = np.asarray(t, float), np.asarray(x_front, float)
+    if t.size < 2:
+        return {}
+    dt = np.diff(t)
+    speed = np.where(dt > 0, np.diff(x) / np.where(dt > 0, dt, 1.0), 0.0)
+    peak = int(np.argmax(speed))
+    if speed[peak] <= 0:
+        return {}
+    fast = speed >= fraction * speed[peak]
+    lo = peak
+    while lo > 0 and fast[lo - 1]:
+        lo -= 1
+    hi = peak
+    while hi + 1 < speed.size and fast[hi + 1]:
+        hi += 1
+    t1, t2 = float(t[lo]), float(t[hi + 1])
+    return {
+        "acceleration": (float(t[0]), t1),
+        "constant_velocity": (t1, t2),
+        "deceleration": (t2, float(t[-1])),
+    }

@@ -23,7 +23,7 @@ def _mpl():
 
 
 def run_plots(result, solver, out: Path) -> list[Path]:
-    """front.png (x_F and max speed over time), deposit.png (profiles), state.png (final c)."""
+    """front.png (x_F and max speed over time, regimes shaded), deposit.png, state.png (final c)."""
     plt = _mpl()
     out = Path(out)
     s, summ = result.series, result.summary
@@ -31,6 +31,14 @@ def run_plots(result, solver, out: Path) -> list[Path]:
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     x0 = summ["x0"]
     ax[0].plot(s["t"], (s["x_front"] - x0) / x0, "-o", ms=2)
+    colours = {"acceleration": "tab:orange", "constant_velocity": "tab:green",
+               "deceleration": "tab:blue"}
+    for name, (ta, tb) in summ.get("front_phases", {}).items():
+        for a in ax:  # the thesis's three regimes of the front (§5.1.1), shaded
+            a.axvspan(ta, tb, color=colours[name], alpha=0.12, lw=0,
+                      label=name.replace("_", " ") if a is ax[0] else None)
+    if summ.get("front_phases"):
+        ax[0].legend(fontsize=7, loc="upper left")
     ax[0].set_xlabel("t (s)")
     ax[0].set_ylabel("(x_F − x0)/x0")
     ax[0].set_title(f"{summ['scene']} ({summ['backend']}): u_F = {summ['front_speed_max']:.3g} m/s")

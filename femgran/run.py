@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from femgran.diagnostics import FRONT_THRESHOLD, front_position, summarise
+from femgran.diagnostics import FRONT_THRESHOLD, front_phases, front_position, summarise
 from femgran.scene import Scene
 
 __all__ = ["RunResult", "run", "BACKENDS", "register_backend"]
@@ -202,6 +202,7 @@ def run(
         "steps_not_converged": not_converged,
         "substeps": substeps,
         **summarise(scene, series),
+        "front_phases": front_phases(series["t"], series["x_front"]),
     }
     summary["species"] = [
         {"name": name, "mass_kg_per_m": float(series[f"mass_{name}"][-1])}

@@ -54,3 +54,18 @@ def test_time_to_rest():
     speed = np.array([0, 0.5, 1, 0.8, 0.3, 0.0005, 0.0002, 0, 0, 0, 0])
     assert time_to_rest(t, speed, 1e-3) == pytest.approx(0.5)
     assert time_to_rest(t, np.ones(11), 1e-3) is None
+
+
+def test_front_phases_of_a_piecewise_front():
+    from femgran.diagnostics import front_phases
+
+    t = np.linspace(0.0, 1.0, 101)
+    # accelerate at 4 m/s² to 0.25 s, then 1 m/s to 0.6 s, then decelerate to rest at 0.8 s
+    v = np.where(t < 0.25, 4 * t, np.where(t < 0.6, 1.0, np.maximum(1.0 - 5 * (t - 0.6), 0.0)))
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+    ph = front_phases(t, x)
+    assert ph["acceleration"][0] == 0.0 and ph["deceleration"][1] == 1.0
+    assert ph["constant_velocity"][0] == pytest.approx(0.2, abs=0.011)  # 0.8 u_F at t = 0.2 s
+    assert ph["constant_velocity"][1] == pytest.approx(0.64, abs=0.011)  # 0.8 u_F at 0.64 s
+    assert front_phases(t, np.zeros_like(t)) == {}
+    assert front_phases(t[:1], x[:1]) == {}
