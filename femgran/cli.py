@@ -242,6 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", help="output folder (default results/NAME-BACKEND)")
     sp.add_argument("--no-progress", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_run)
+    from femgran.bench import add_parser as add_bench_parser
+
+    add_bench_parser(sub, _add_scene_args)
     return p
 
 
@@ -250,6 +253,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # e.g. `femgran show set1 | head`: the reader left, not an error
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except SceneError as exc:
         if _rank() == 0:
             print(f"femgran: {exc}", file=sys.stderr)
