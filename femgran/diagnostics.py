@@ -18,7 +18,15 @@ __all__ = [
     "front_speed_max",
     "time_to_rest",
     "summarise",
+    "TOP_LAYER_SMALL",
+    "species_centres",
+    "segregation_index",
+    "top_layer_thickness",
+    "species_diagnostics",
 ]
+
+#: The large-rich top layer of a binary deposit is where c1 < 0.1 (thesis figure 5.10c–d).
+TOP_LAYER_SMALL = 0.1
 
 #: The front is where the deposit thickness h(x) = ∫c dy/c* falls below this fraction of h0.
 FRONT_THRESHOLD = 0.01
@@ -147,3 +155,83 @@ def front_phases(
         "constant_velocity": (t1, t2),
         "deceleration": (t2, float(t[-1])),
     }
+
+
+def species_centres(x: np.ndarray, y: np.ndarray, cs: np.ndarray) -> np.ndarray:
+    """Centre of mass (x, y) (m) of every species, shape (N, 2); NaN for an absent species.
+
+    Args:
+        x: cell-centre abscissae (m), shape (nx, ny).
+        y: cell-centre ordinates (m), shape (nx, ny).
+        cs: volume fractions of the N species on equal cells, shape (N, nx, ny).
+    """
+    mass = cs.sum(axis=(1, 2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xm = (cs * x).sum(axis=(1, 2)) / mass
+        ym = (cs * y).sum(axis=(1, 2)) / mass
+    return np.where(mass[:, None] > 0, np.stack([xm, ym], axis=1), np.nan)
+
+
+def segregation_index(y_small: float, y_large: float, h0: float) -> float:
+    """(ȳ_large − ȳ_small)/h0: the mean height of the large grains above the small ones.
+
+    Positive when the large grains ride on top (segregated as in thesis figure 5.10c), zero for a
+    mixture of uniform composition.
+    """
+    return float((y_large - y_small) / h0)
+
+
+def top_layer_thickness(c_small: np.ndarray, c_total: np.ndarray, dy: float,
+                        loose_packing: float, threshold: float = TOP_LAYER_SMALL) -> float:
+    """Mean thickness (m) of the deposit's top layer where c1 < ``threshold`` (figure 5.10).
+
+    In every column with material (a cell with Σ c >= c/2), the layer runs from the highest
+    such cell down to the highest cell with c1 >= threshold; the mean is over those columns.
+
+    Args:
+        c_small: volume fraction of the small grains, (nx, ny) on uniform rows of height dy.
+        c_total: Σ cα, (nx, ny).
+        dy: row height (m).
+        loose_packing: c (-), which sets the material test.
+        threshold: c1 below which a cell belongs to the large-rich layer.
+    """
+    ny = c_total.shape[1]
+    rows = np.arange(ny)[None, :]
+    material = c_total >= 0.5 * loose_packing
+    has = material.any(axis=1)
+    if not has.any():
+        return 0.0
+    top = np.where(material, rows, -1).max(axis=1)
+    rich = np.where(material & (c_small >= threshold), rows, -1).max(axis=1)
+    return float(((top - rich)[has] * dy).mean())
+
+
+def species_diagnostics(x, y, cs, dy, h0, loose_packing, threshold) -> dict:
+    """Per-species time-series values: centres, fronts, and for N = 2 segregation and layering.
+
+    Args:
+        x: cell-centre abscissae (m), shape (nx, ny).
+        y: cell-centre ordinates (m), shape (nx, ny).
+        cs: volume fractions, shape (N, nx, ny).
+        dy: row height (m).
+        h0: initial column height (m).
+        loose_packing: c (-).
+        threshold: front threshold (m) on the species' thickness ∫ cα dy / c, as the mixture's.
+
+    Returns:
+        Named scalars: ``x_cm_<α>``, ``y_cm_<α>`` (m), ``x_front_<α>`` (m) for every species
+        index α, and for two species (small first) ``segregation_index`` (-) and
+        ``top_layer_thickness`` (m).
+    """
+    out = {}
+    centres = species_centres(x, y, cs)
+    xs = x[:, 0]
+    for a in range(cs.shape[0]):
+        out[f"x_cm_{a}"] = float(centres[a, 0])
+        out[f"y_cm_{a}"] = float(centres[a, 1])
+        out[f"x_front_{a}"] = front_position(xs, cs[a].sum(axis=1) * dy / loose_packing,
+                                             threshold)
+    if cs.shape[0] == 2:
+        out["segregation_index"] = segregation_index(centres[0, 1], centres[1, 1], h0)
+        out["top_layer_thickness"] = top_layer_thickness(cs[0], cs.sum(0), dy, loose_packing)
+    return out

@@ -95,12 +95,30 @@ class _Recorder:
             "iterations": info.iterations if info else 0,
             "wall_time": wall,
         }
-        for name, m in zip(s.species_names(), masses):
+        names = s.species_names()
+        for name, m in zip(names, masses):
             row[f"mass_{name}"] = m
+        if len(names) > 1 and hasattr(s, "species_fields"):
+            row.update(self._species_row(names))
         self.rows.append(row)
         for tp in self.scene.output.profile_times:
             if tp not in self.profiles and s.t >= tp - 0.5 * s.dt:
                 self.profiles[tp] = (x.copy(), h.copy())
+        return row
+
+    def _species_row(self, names) -> dict[str, float]:
+        """Centre of mass and front of every species, segregation and layering (two species)."""
+        from femgran.diagnostics import species_diagnostics
+
+        xc, yc, cs = self.solver.species_fields()
+        dy = float(yc[0, 1] - yc[0, 0])
+        d = species_diagnostics(xc, yc, cs, dy, self.scene.h0, self.scene.species[0].packing,
+                                self.threshold)
+        row = {}
+        for a, name in enumerate(names):
+            for key in ("x_cm", "y_cm", "x_front"):
+                row[f"{key}_{name}"] = d.pop(f"{key}_{a}")
+        row.update(d)
         return row
 
     def series(self) -> dict[str, np.ndarray]:
@@ -208,6 +226,13 @@ def run(
         {"name": name, "mass_kg_per_m": float(series[f"mass_{name}"][-1])}
         for name in solver.species_names()
     ]
+    for entry in summary["species"]:  # per-species diagnostics (several species)
+        for key in ("x_front", "x_cm", "y_cm"):
+            if f"{key}_{entry['name']}" in series:
+                entry[key] = float(series[f"{key}_{entry['name']}"][-1])
+    for key in ("segregation_index", "top_layer_thickness"):
+        if key in series:
+            summary[f"{key}_final"] = float(series[key][-1])
     result = RunResult(summary, series, rec.profiles, Path(out) if out is not None else None)
     if writer:
         writer.finish(result)

@@ -282,3 +282,52 @@ def monodisperse_packing_limits(
     for c_alpha in concentrations:
         total = total + c_alpha
     return [loose_packing - (total - c_alpha) for c_alpha in concentrations]
+
+
+def small_packing_limit(
+    c_small: Any,
+    c_large: Any,
+    size_ratio: Any,
+    loose_packing: Any = LOOSE_PACKING_SPHERES,
+    xp: XP = NP,
+    *,
+    sifting_ratio: Any = APOLLONIAN_RATIO,
+) -> Any:
+    """Packing limit c1* of the small grains with the Apollonian sifting rule, thesis eq. 2.54.
+
+    The limit whose attainment (c1 >= c1*) is :func:`small_packed`: the interstitial fill
+    (1 − √(d1/d2)) c (1 − c) where d1/d2 < r_A and the large grains touch (c2 >= c), and the
+    eq. 2.51/2.52 limit c* − c2 elsewhere.
+
+    Args:
+        c_small: volume fraction of small grains c1 (-).
+        c_large: volume fraction of large grains c2 (-).
+        size_ratio: d1/d2 (-).
+        loose_packing: loose packing of monosized grains c (-).
+        xp: array language, NP or UFL.
+        sifting_ratio: size ratio r_A below which small grains sift (-).
+
+    Returns:
+        c1* (-).
+    """
+    c = loose_packing
+    c_star = mixture_packing(
+        size_ratio, large_fraction(c_small, c_large, xp=xp), loose_packing, xp=xp
+    )
+    sifting = xp.and_(xp.lt(size_ratio, sifting_ratio), xp.ge(c_large, c))
+    return xp.where(sifting, interstitial_fill(size_ratio, c, xp=xp), c_star - c_large)
+
+
+def peak_mixture_packing(size_ratio: Any, loose_packing: Any = LOOSE_PACKING_SPHERES,
+                         xp: XP = NP) -> Any:
+    """Largest Fedors–Landel packing over all compositions, c + (1 − √(d1/d2)) c (1 − c) (2.50).
+
+    Args:
+        size_ratio: d1/d2 (-).
+        loose_packing: loose packing of monosized grains c (-).
+        xp: array language, NP or UFL.
+
+    Returns:
+        max over X2 of c*(d1/d2, X2) (-), reached at X2 = 1/(2 − c).
+    """
+    return loose_packing + interstitial_fill(size_ratio, loose_packing, xp=xp)

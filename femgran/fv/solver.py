@@ -46,7 +46,7 @@ import scipy.sparse.linalg as spla
 
 from femgran.fv.grid import Grid, Links
 from femgran.fv.lcp import solve_box_qp
-from femgran.initial import initial_fractions
+from femgran.initial import effective_species, initial_fractions
 from femgran.scene import Scene, SceneError
 
 __all__ = ["FVSolver", "StepInfo", "SolverDiverged", "check_supported"]
@@ -118,8 +118,9 @@ def check_supported(scene: Scene) -> None:
             "geometry.slope: the fv backend's staggered grid is the rectangular channel; use"
             " --backend fem for a sloped bed, or geometry.gravity_angle for rotated gravity"
         )
-    if len(scene.species) != 1 or scene.initial.split_fraction is not None:
-        errors.append("species: the fv backend solves one solid species (binary: issue 6)")
+    species = effective_species(scene)
+    if len(species) > 1:
+        errors += _species_errors(scene, species)
     if scene.physics.rheology != "coulomb":
         errors.append("physics.rheology: the fv backend has constant Coulomb friction only")
     if scene.physics.coulomb != "thesis":
@@ -129,6 +130,30 @@ def check_supported(scene: Scene) -> None:
         )
     if errors:
         raise SceneError(errors, scene.name)
+
+
+def _species_errors(scene: Scene, species) -> list[str]:
+    """What the N-species path (:mod:`femgran.fv.species`) does not model (yet)."""
+    errors = []
+    if scene.physics.fluid in MOVING_FLUIDS:
+        errors.append(
+            f"physics.fluid: the fv backend couples a moving fluid to one solid species only,"
+            f" got {scene.physics.fluid!r} with {len(species)} species; use"
+            " --set physics.fluid=buoyancy (fluid at rest) or none"
+        )
+    if scene.physics.collisions:
+        errors.append("physics.collisions: the fv backend's collisional stress is monodisperse;"
+                      " use --set physics.collisions=false with several species")
+    if scene.numerics.fv.friction != "projection":
+        errors.append("numerics.fv.friction: several species need the projection friction")
+    if len({sp.packing for sp in species}) != 1:
+        errors.append("species: the packing closures (2.50-2.54) need one loose packing c for"
+                      f" all species, got {[sp.packing for sp in species]}")
+    if len({sp.diameter for sp in species}) > 1 and len(species) != 2:
+        errors.append(f"species: species of different sizes are modelled as binary mixtures"
+                      f" (2.50-2.54); got {len(species)} species of"
+                      f" {len({sp.diameter for sp in species})} sizes")
+    return errors
 
 
 class FVSolver:
@@ -144,6 +169,14 @@ class FVSolver:
             no fluid solve).
         t: simulated time (s); n: steps taken.
     """
+
+    def __new__(cls, scene: Scene):
+        """Several (or split) species are solved by :class:`~femgran.fv.species.FVMixture`."""
+        if cls is FVSolver and len(effective_species(scene)) > 1:
+            from femgran.fv.species import FVMixture
+
+            cls = FVMixture
+        return super().__new__(cls)
 
     def __init__(self, scene: Scene):
         check_supported(scene)

@@ -1,0 +1,573 @@
+"""N solid species in the finite-volume reference (thesis §2.3–2.4, eqs. 2.47–2.54).
+
+Each species α has its own volume fraction cα, face velocities uα, vα and solid pressure pα,
+and the momentum (2.49): its predictor (Patankar hybrid convection, gravity with the species'
+buoyancy) and its Mohr–Coulomb shear (own pα, own tan φα, bounded link impulses) are those of
+the monodisperse scheme applied species by species. The pressures enter through the packing
+pressure and the normal part of the solid–solid force (2.38):
+
+    −∇pα + Σ_{β≠α} (−cα ∇pβ + cβ ∇pα) = −c0 ∇pα − cα ∇P,   c0 = 1 − Σβ cβ,  P = Σβ pβ,
+
+so that the interaction forces cancel in the sum over species (the mixture feels −∇P). The
+packing switch (2.28) with the species limits c*α of eqs. 2.51–2.54 is one joint
+complementarity problem on all species' pressures (a species' velocity depends on every
+pressure through P):
+
+    pα >= 0  ⊥  Xα δα ΔV/(c Δt) + Σ_f A ωα,f uα,f(p1, …, pN) >= 0,
+
+with ωα,f = cα,upwind/c the donor weights of the species' own transport, and Xα the species'
+share of the solids arriving in the cell. δα is the thesis's deficit c*α − cα, except that a
+species beyond its limit while another may still fill the cell is held (δα = 0: packed,
+incompressible) rather than pushed apart; Xα δα shares the deficit among the species that
+fill it: for identical species (c*α = c − Σβ≠α cβ) it is
+Xα (c − Σβ cβ), so that each species' row is Xα times the monodisperse row and pα = Xα P with
+the monodisperse P is the solution — all species then get the monodisperse velocity
+(−c0 Xα ∇P − cα ∇P = −Xα ∇P on a mass Xα ρ): the split invariance of thesis §5.2.1 holds by
+construction, to solver tolerance. With kinetic sieving (σ > 0, eq. 2.53) the large grains'
+limit η c* − c1 lies below the mixture's c*: in a dilated mixture with η c* <= Σ cβ < c* the
+large grains are packed and held while the small ones still fall through them (§2.4.2): the
+fines percolate to the base and the large grains are left on top.
+
+Not modelled here (``check_supported`` says so): a moving fluid (the two-phase sub-steps of
+:mod:`femgran.fv.fluid` are monodisperse), the collisional stress, the regularised friction and
+the Coulomb part of the solid–solid force with tan φβα (2.38), which acts on relative shear
+rates between species.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from contextlib import contextmanager
+
+import numpy as np
+import scipy.sparse as sp
+
+from femgran.closures.packing import (
+    large_fraction,
+    mixture_packing,
+    monodisperse_packing_limits,
+    peak_mixture_packing,
+    sieving_factor,
+    small_packing_limit,
+)
+from femgran.fv.grid import Grid
+from femgran.fv.lcp import solve_box_qp
+from femgran.fv.solver import (
+    BOUNDS_TOL,
+    EMPTY,
+    MASS_FLOOR,
+    PACKED,
+    PACKING_TOL,
+    FVSolver,
+    SolverDiverged,
+    StepInfo,
+    _chain_operator,
+    _CourantExceeded,
+    _outflow_courant,
+    _where,
+    check_supported,
+)
+from femgran.initial import effective_species, initial_fractions
+from femgran.scene import Scene
+
+__all__ = ["FVMixture", "species_limits"]
+
+#: A species' content at a face below this (relative to c) counts as absent there.
+ABSENT = 1.0e-12
+#: Smallest share of the face mass floor a species gets where it is (almost) absent: keeps the
+#: friction operator C M⁻¹ Cᵀ conditioned (below 1 %, identical species keep exact shares).
+FLOOR_SHARE = 1.0e-2
+
+
+def species_limits(cs: np.ndarray, diameters, loose_packing: float, sigma: float):
+    """Packing limits c*α (-) of every species and the mixture packing c* (-), per cell.
+
+    Identical sizes: c*α = c − Σ_{β≠α} cβ and c* = c (2.51 for N species). Two sizes (small
+    first): c1* of eq. 2.54 (Apollonian sifting below d1/d2 = 0.155), c2* = η c* − c1
+    (2.52–2.53) and c* of eq. 2.50.
+
+    Args:
+        cs: volume fractions, shape (N, ...).
+        diameters: the N grain diameters (m).
+        loose_packing: loose packing c of the monosized grains (-).
+        sigma: kinetic-sieving constant σ of eq. 2.53 (-).
+
+    Returns:
+        (limits of shape (N, ...), mixture packing c* of shape cs.shape[1:], its peak over
+        compositions (a float)).
+    """
+    c = loose_packing
+    if len(set(diameters)) == 1:
+        lim = np.array(monodisperse_packing_limits(list(cs), c))
+        return lim, np.full(cs.shape[1:], c), c
+    c1, c2 = cs
+    ratio = diameters[0] / diameters[1]
+    c_mix = mixture_packing(ratio, large_fraction(c1, c2), c)
+    eta = sieving_factor(c1, c2, ratio, sigma)
+    lim = np.array([small_packing_limit(c1, c2, ratio, c), eta * c_mix - c1])
+    return lim, c_mix, float(peak_mixture_packing(ratio, c))
+
+
+class FVMixture(FVSolver):
+    """The staggered FV scheme for N >= 2 solid species (dry, or with a fluid at rest).
+
+    Attributes (besides those of :class:`FVSolver`, which hold mixture totals here: c = Σ cα,
+    p = Σ pα, u and v the mass-weighted mixture velocity):
+        cs: volume fractions, (N, nx, ny).
+        us, vs: face velocities of every species (m/s), (N, nx + 1, ny) and (N, nx, ny + 1).
+        ps: solid pressures (Pa), (N, nx, ny).
+    """
+
+    def __init__(self, scene: Scene):
+        check_supported(scene)
+        self.scene = scene
+        num = scene.numerics.fv
+        self.num = num
+        self.grid = gr = Grid.for_channel(scene.geometry.length, scene.geometry.height, num.dx)
+        self.dt = num.dt
+        self._h = num.dt
+        self.species = effective_species(scene)
+        n = len(self.species)
+        self.c_star = self.species[0].packing  # c of eq. 2.50 (check_supported: one value)
+        fr = scene.physics.friction
+        alpha = math.radians(scene.geometry.gravity_angle)
+        g = scene.physics.gravity
+        phi_w = scene.boundary.wall_friction_angle
+        walls = scene.boundary.solid_wall
+        self._params = []
+        for sp_ in self.species:
+            buoy = scene.fluid.density / sp_.density if scene.physics.fluid == "buoyancy" else 0.0
+            gx = g * math.sin(alpha) * (1.0 - buoy)
+            gy = -g * math.cos(alpha) * (1.0 - buoy)
+            pw = sp_.friction_angle if phi_w is None else phi_w
+            if walls == "no-slip":
+                tw = math.inf
+            elif not fr or walls == "free-slip":
+                tw = 0.0
+            else:
+                tw = math.tan(math.radians(pw))
+            self._params.append({
+                "gamma": sp_.density, "gx": gx, "gy": gy, "weight_gx": gx, "weight_gy": gy,
+                "tan_phi": math.tan(math.radians(sp_.friction_angle)) if fr else 0.0,
+                "tan_phi_wall": tw,
+            })
+        self._diameters = [sp_.diameter for sp_ in self.species]
+        self._sigma = scene.physics.sieving_sigma
+        xc, yc = gr.cell_centres()
+        self.cs = np.array(initial_fractions(scene, xc, yc))
+        self.us = np.zeros((n, gr.nx + 1, gr.ny))
+        self.vs = np.zeros((n, gr.nx, gr.ny + 1))
+        self.ps = np.zeros((n, gr.nx, gr.ny))
+        self.t = 0.0
+        self.n = 0
+        self.fluid = None
+        self._lcp_cache: dict = {}
+        self._lams = [(None, None)] * n
+        self._sync()
+        self.masses0 = self.masses()
+        self.mass0 = sum(self.masses0)
+        # the species' weights for the energy budget's scale (FVSolver.step)
+        self.gamma = self.mass0 / max(self.c.sum() * gr.cell_volume, 1e-300)
+        self.weight_gx = sum(p["weight_gx"] * m for p, m in zip(self._params, self.masses0)) \
+            / max(self.mass0, 1e-300)
+        self.weight_gy = sum(p["weight_gy"] * m for p, m in zip(self._params, self.masses0)) \
+            / max(self.mass0, 1e-300)
+
+    # ------------------------------------------------------------------------------------------
+    @contextmanager
+    def _species(self, a: int, c=None):
+        """Run the monodisperse helpers for species ``a`` (its density, gravity, friction, c)."""
+        keys = ("gamma", "gx", "gy", "weight_gx", "weight_gy", "tan_phi", "tan_phi_wall", "c")
+        saved = {k: getattr(self, k, None) for k in keys}
+        for k, v in self._params[a].items():
+            setattr(self, k, v)
+        self.c = self.cs[a] if c is None else c
+        try:
+            yield
+        finally:
+            for k, v in saved.items():
+                setattr(self, k, v)
+
+    def _sync(self) -> None:
+        """Mixture totals for output and the shared diagnostics."""
+        self.c = self.cs.sum(axis=0)
+        self.p = self.ps.sum(axis=0)
+        gam = np.array([p["gamma"] for p in self._params])[:, None, None]
+        mu, mv = gam * _to_u_all(self.cs), gam * _to_v_all(self.cs)
+        self.u = (mu * self.us).sum(0) / np.maximum(mu.sum(0), 1e-300)
+        self.v = (mv * self.vs).sum(0) / np.maximum(mv.sum(0), 1e-300)
+
+    # -- diagnostics ---------------------------------------------------------------------------
+    def species_names(self) -> list[str]:
+        """Names of the simulated species."""
+        return [sp_.name for sp_ in self.species]
+
+    def masses(self) -> list[float]:
+        """Mass of every species (kg per metre of depth)."""
+        vol = self.grid.cell_volume
+        return [float(p["gamma"] * c.sum() * vol) for p, c in zip(self._params, self.cs)]
+
+    def mass(self) -> float:
+        """Solid mass per metre of depth (kg/m), all species."""
+        return float(sum(self.masses()))
+
+    def species_fields(self):
+        """Cell-centre x, y (m) and the species' volume fractions (N, nx, ny), for diagnostics."""
+        xc, yc = self.grid.cell_centres()
+        return xc, yc, self.cs
+
+    def kinetic_energy(self) -> float:
+        """Kinetic energy of all species per metre of depth (J/m), face masses by donor."""
+        gr = self.grid
+        ke = 0.0
+        for p, c, u, v in zip(self._params, self.cs, self.us, self.vs):
+            ui, vi = u[1:-1, :], v[:, 1:-1]
+            mu = p["gamma"] * gr.upwind_u(c, ui) * gr.cell_volume
+            mv = p["gamma"] * gr.upwind_v(c, vi) * gr.cell_volume
+            ke += float(0.5 * (np.sum(mu * ui**2) + np.sum(mv * vi**2)))
+        return ke
+
+    def potential_energy(self) -> float:
+        """Potential energy −Σα ∫ ρα gα·x dV per metre of depth (J/m), reduced weights."""
+        xc, yc = self.grid.cell_centres()
+        pe = 0.0
+        for p, c in zip(self._params, self.cs):
+            pe += float(-np.sum(p["gamma"] * c * (p["weight_gx"] * xc + p["weight_gy"] * yc)))
+        return pe * self.grid.cell_volume
+
+    def max_speed(self) -> float:
+        """Largest face speed of any species where it is present (donor c above 1 % of c)."""
+        gr = self.grid
+        best = 0.0
+        for c, u, v in zip(self.cs, self.us, self.vs):
+            ui, vi = u[1:-1, :], v[:, 1:-1]
+            mu = gr.upwind_u(c, ui) > 0.01 * self.c_star
+            mv = gr.upwind_v(c, vi) > 0.01 * self.c_star
+            su = np.abs(ui[mu]).max() if mu.any() else 0.0
+            sv = np.abs(vi[mv]).max() if mv.any() else 0.0
+            best = max(best, float(su), float(sv))
+        return best
+
+    def overshoot(self) -> float:
+        """Largest excess of Σ cα over the loosest species limit, −max_α (c*α − cα).
+
+        For identical species this is Σ cα − c, the monodisperse c − c*; with the Apollonian
+        rule (2.54) a packing of large grains with filled interstices is not an overshoot.
+        """
+        lim, _, _ = species_limits(self.cs, self._diameters, self.c_star, self._sigma)
+        return float((-(lim - self.cs).max(axis=0)).max())
+
+    def corner_pressure(self) -> float:
+        """Total solid pressure Σ pα in the bottom-left cell (Pa), thesis figure 5.9e."""
+        return float(self.ps[:, 0, 0].sum())
+
+    def describe(self) -> dict:
+        """Run-contract metadata of the discretisation."""
+        gr = self.grid
+        n = len(self.species)
+        return {"cells": gr.n_cells, "dofs": n * (gr.n_cells * 2 + gr.n_u + gr.n_v),
+                "grid": [gr.nx, gr.ny], "dx": gr.dx, "friction": self.num.friction,
+                "species": n}
+
+    # ------------------------------------------------------------------------------------------
+    def _advance(self, dt: float, level: int) -> StepInfo:
+        state = (self.cs, self.us.copy(), self.vs.copy(), self.ps, list(self._lams), self.t,
+                 self.n)
+        try:
+            return self._step(dt)
+        except _CourantExceeded as exc:
+            if level >= self.num.max_halvings:
+                raise SolverDiverged(
+                    f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
+                    self.t, self.n, "c", _where(self.grid, exc.cell)) from None
+            self.cs, self.us, self.vs, self.ps, self._lams, self.t, self.n = state
+            self._sync()
+            first = self._advance(0.5 * dt, level + 1)
+            n = self.n
+            second = self._advance(0.5 * dt, level + 1)
+            self.n = n
+            return StepInfo(
+                iterations=first.iterations + second.iterations,
+                converged=first.converged and second.converged,
+                velocity_change=max(first.velocity_change, second.velocity_change),
+                lcp_iterations=first.lcp_iterations + second.lcp_iterations,
+                friction_iterations=first.friction_iterations + second.friction_iterations,
+                timings={k: first.timings.get(k, 0) + second.timings.get(k, 0)
+                         for k in set(first.timings) | set(second.timings)},
+                substeps=first.substeps + second.substeps,
+            )
+
+    def _step(self, dt: float) -> StepInfo:
+        gr, num = self.grid, self.num
+        self._h = dt
+        n = len(self.species)
+        info = StepInfo()
+        tim = info.timings
+        cs_old = self.cs
+        vol = gr.cell_volume
+        cu = np.array([gr.to_u(c) for c in cs_old])  # face means of every species
+        cv = np.array([gr.to_v(c) for c in cs_old])
+        share_u = cu / np.where(cu.sum(0) > 0, cu.sum(0), 1.0)
+        share_v = cv / np.where(cv.sum(0) > 0, cv.sum(0), 1.0)
+        c0u, c0v = 1.0 - cu.sum(0), 1.0 - cv.sum(0)  # void (fluid) fraction at the faces
+        m_u, m_v, du, dv, fluxes, fric = [], [], [], [], [], []
+        for a, p in enumerate(self._params):
+            floor = MASS_FLOOR * p["gamma"] * self.c_star
+            # the mass floor shared like the mass, so that identical species keep proportional
+            # face masses everywhere (split invariance)
+            fu = floor * np.maximum(share_u[a], FLOOR_SHARE)
+            fv = floor * np.maximum(share_v[a], FLOOR_SHARE)
+            m_u.append(np.maximum(p["gamma"] * cu[a], fu) * vol)
+            m_v.append(np.maximum(p["gamma"] * cv[a], fv) * vol)
+            du.append(vol * dt / m_u[a])
+            dv.append(vol * dt / m_v[a])
+            with self._species(a, cs_old[a]):
+                fluxes.append(self._mass_fluxes(cs_old[a], self.us[a, 1:-1, :],
+                                                self.vs[a, :, 1:-1]))
+        projection = num.friction == "projection" and any(
+            p["tan_phi"] > 0 or p["tan_phi_wall"] > 0 for p in self._params)
+        u_old = [self.us[a, 1:-1, :].copy() for a in range(n)]
+        v_old = [self.vs[a, :, 1:-1].copy() for a in range(n)]
+        uk, vk = [u.copy() for u in u_old], [v.copy() for v in v_old]
+        pk = self.ps.copy()
+        p_load = []
+        for a in range(n):
+            with self._species(a, cs_old[a]):
+                p_load.append(self._friction_pressure(pk[a]))
+        lams = list(self._lams)
+        pred = None
+        for k in range(1, num.max_iterations + 1):
+            t0 = time.perf_counter()
+            if pred is None:  # (iii) the predictors, linear in the projection mode
+                pred = []
+                for a in range(n):
+                    with self._species(a, cs_old[a]):
+                        u0, v0, _, _ = self._predict(m_u[a], m_v[a], u_old[a], v_old[a],
+                                                     uk[a], vk[a], fluxes[a], p_load[a])
+                    pred.append((u0, v0))
+            t1 = time.perf_counter()
+            tim["predictor"] = tim.get("predictor", 0.0) + t1 - t0
+            P = pk.sum(0)
+            us_, vs_ = [], []
+            for a in range(n):
+                gpu, gpv = self._pressure_response(a, pk[a], P, du[a], dv[a], c0u, c0v, cu, cv)
+                u0, v0 = pred[a]
+                us_a, vs_a = u0, v0
+                if projection:
+                    if len(fric) <= a:
+                        fric.append((_chain_operator(gr.links_u(), m_u[a]),
+                                     _chain_operator(gr.links_v(), m_v[a])))
+                    lam_u, lam_v = lams[a]
+                    with self._species(a, cs_old[a]):
+                        us_a, lam_u, it_u = self._project_friction(
+                            u0 - gpu, fric[a][0], gr.links_u(), p_load[a], lam_u)
+                        vs_a, lam_v, it_v = self._project_friction(
+                            v0 - gpv, fric[a][1], gr.links_v(), p_load[a], lam_v)
+                    us_a, vs_a = us_a + gpu, vs_a + gpv
+                    lams[a] = (lam_u, lam_v)
+                    info.friction_iterations += it_u + it_v
+                us_.append(us_a)
+                vs_.append(vs_a)
+            t2 = time.perf_counter()
+            tim["friction"] = tim.get("friction", 0.0) + t2 - t1
+            # (vi) the packing switch of all species at once
+            p_new, lcp_it = self._pressure_lcp_species(us_, vs_, du, dv, uk, vk, pk, c0u, c0v,
+                                                       cu, cv)
+            info.lcp_iterations += lcp_it
+            P = p_new.sum(0)
+            change = 0.0
+            un_, vn_ = [], []
+            for a in range(n):
+                gpu, gpv = self._pressure_response(a, p_new[a], P, du[a], dv[a], c0u, c0v, cu,
+                                                   cv)
+                un, vn = us_[a] - gpu, vs_[a] - gpv
+                moving_u = gr.upwind_u(cs_old[a], un) > EMPTY * self.c_star
+                moving_v = gr.upwind_v(cs_old[a], vn) > EMPTY * self.c_star
+                change = max(change, float(np.abs(un - uk[a])[moving_u].max(initial=0.0)),
+                             float(np.abs(vn - vk[a])[moving_v].max(initial=0.0)))
+                un_.append(un)
+                vn_.append(vn)
+            tim["pressure"] = tim.get("pressure", 0.0) + time.perf_counter() - t2
+            uk, vk, pk = un_, vn_, p_new
+            for a in range(n):
+                with self._species(a, cs_old[a]):
+                    p_load[a] = p_load[a] + num.relax_pressure * (
+                        self._friction_pressure(pk[a]) - p_load[a])
+            info.iterations = k
+            info.velocity_change = change
+            if change < num.tol_velocity and k > 1:
+                break
+        else:
+            info.converged = False
+        # (viii) donor-cell transport of every species with its own corrected velocities
+        t3 = time.perf_counter()
+        total_u, total_v = cu.sum(0), cv.sum(0)
+        cs_new = np.empty_like(cs_old)
+        for a in range(n):
+            # faces without material carry no momentum: reset where the mixture is empty (the
+            # monodisperse rule, shared by identical species) or the species is absent
+            uk[a] = np.where((total_u > EMPTY * self.c_star) & (cu[a] > ABSENT * self.c_star),
+                             uk[a], 0.0)
+            vk[a] = np.where((total_v > EMPTY * self.c_star) & (cv[a] > ABSENT * self.c_star),
+                             vk[a], 0.0)
+            flux_u = uk[a] * gr.upwind_u(cs_old[a], uk[a])
+            flux_v = vk[a] * gr.upwind_v(cs_old[a], vk[a])
+            courant = np.where(cs_old[a] > 0, _outflow_courant(gr, uk[a], vk[a], dt), 0.0)
+            if courant.max() > 1.0 + 1e-9:
+                at = np.unravel_index(np.argmax(courant), courant.shape)
+                raise _CourantExceeded(float(courant.max()), at)
+            cs_new[a] = cs_old[a] - dt / vol * gr.divergence(flux_u, flux_v)
+        tim["transport"] = time.perf_counter() - t3
+        self.t += dt
+        self.n += 1
+        self._check_species(cs_new, uk, vk, pk)
+        info.substeps = 1
+        self.cs = cs_new
+        for a in range(n):
+            self.us[a, 1:-1, :], self.vs[a, :, 1:-1] = uk[a], vk[a]
+        self.ps = pk
+        self._lams = lams
+        self._sync()
+        self._check_energy()
+        return info
+
+    def _pressure_response(self, a, p_a, P, du_a, dv_a, c0u, c0v, cu, cv):
+        """Velocity change of species a per unit of the pressures: du (c0 ∂pα + cα ∂P) (2.38)."""
+        gr = self.grid
+        gu_a = (gr.grad_u() @ p_a.ravel()).reshape(du_a.shape)
+        gv_a = (gr.grad_v() @ p_a.ravel()).reshape(dv_a.shape)
+        gu_p = (gr.grad_u() @ P.ravel()).reshape(du_a.shape)
+        gv_p = (gr.grad_v() @ P.ravel()).reshape(dv_a.shape)
+        return (du_a * (c0u * gu_a + cu[a] * gu_p), dv_a * (c0v * gv_a + cv[a] * gv_p))
+
+    def _pressure_lcp_species(self, hat_u, hat_v, du, dv, uk, vk, pk, c0u, c0v, cu, cv):
+        """The joint packing switch of all species (module docstring), one sparse LCP."""
+        gr = self.grid
+        n = len(self.species)
+        cs, cref, dt, vol = self.cs, self.c_star, self._h, gr.cell_volume
+        lim, _, _ = species_limits(cs, self._diameters, cref, self._sigma)
+        # the species' share of the solids that will be in each cell: its content plus its
+        # inflow with the current iterate (a cell filled from upstream gets the donors' share)
+        arrive = np.empty_like(cs)
+        for a in range(n):
+            fu = uk[a] * gr.upwind_u(cs[a], uk[a])
+            fv = vk[a] * gr.upwind_v(cs[a], vk[a])
+            inflow = np.zeros(cs.shape[1:])
+            inflow[1:, :] += np.maximum(fu, 0) * gr.dy
+            inflow[:-1, :] += np.maximum(-fu, 0) * gr.dy
+            inflow[:, 1:] += np.maximum(fv, 0) * gr.dx
+            inflow[:, :-1] += np.maximum(-fv, 0) * gr.dx
+            arrive[a] = cs[a] + dt / vol * inflow
+        tot = arrive.sum(0)
+        share = np.where(tot > 0, arrive / np.where(tot > 0, tot, 1.0), 1.0 / n)
+        deficit = share * _held_deficit(lim, cs) / cref
+        Gu, Gv = gr.grad_u(), gr.grad_v()
+        (Du_lo, Du_hi), (Dv_lo, Dv_hi) = gr.div_u_sides(), gr.div_v_sides()
+        blocks = [[None] * n for _ in range(n)]
+        q = []
+        for a in range(n):
+            # a cell counts as packed for species a when its share of the deficit is within
+            # (1 − PACKED) of its share (the monodisperse c >= PACKED c* for identical species)
+            packed = (deficit[a] <= (1.0 - PACKED) * share[a]).astype(float)
+            wu_lo, wu_hi = _species_weights(cs[a][:-1, :], cs[a][1:, :], packed[:-1, :],
+                                            packed[1:, :], share[a][:-1, :], share[a][1:, :],
+                                            uk[a], cref)
+            wv_lo, wv_hi = _species_weights(cs[a][:, :-1], cs[a][:, 1:], packed[:, :-1],
+                                            packed[:, 1:], share[a][:, :-1], share[a][:, 1:],
+                                            vk[a], cref)
+            Wu = Du_lo @ sp.diags((wu_lo * du[a]).ravel()) + Du_hi @ sp.diags((wu_hi * du[a])
+                                                                                .ravel())
+            Wv = Dv_lo @ sp.diags((wv_lo * dv[a]).ravel()) + Dv_hi @ sp.diags((wv_hi * dv[a])
+                                                                                .ravel())
+            cross = -(Wu @ sp.diags(cu[a].ravel()) @ Gu + Wv @ sp.diags(cv[a].ravel()) @ Gv)
+            own = -(Wu @ sp.diags(c0u.ravel()) @ Gu + Wv @ sp.diags(c0v.ravel()) @ Gv)
+            for b in range(n):
+                blocks[a][b] = cross + own if a == b else cross
+            r = deficit[a] * vol / dt
+            q.append(r.ravel() + Du_lo @ (wu_lo * hat_u[a]).ravel()
+                     + Du_hi @ (wu_hi * hat_u[a]).ravel() + Dv_lo @ (wv_lo * hat_v[a]).ravel()
+                     + Dv_hi @ (wv_hi * hat_v[a]).ravel())
+        L = sp.bmat(blocks, format="csr")
+        q = np.concatenate(q)
+        # rows scaled by 1/Xα: each species' row then has the monodisperse scale, and the
+        # matrix is nearly symmetric (it is for identical species of uniform share)
+        scale = 1.0 / np.maximum(share.reshape(n, -1), 1e-12).ravel()
+        L = (sp.diags(scale) @ L).tocsr()
+        q = scale * q
+        diag = L.diagonal()
+        cand = diag > 1e-12 * diag.max(initial=0.0)
+        p = np.zeros(n * gr.n_cells)
+        if not cand.any():
+            return p.reshape(pk.shape), 0
+        Lc = L[cand][:, cand]
+        res = solve_box_qp(Lc, q[cand], np.zeros(cand.sum()), np.full(cand.sum(), np.inf),
+                           x0=pk.ravel()[cand], grad_tol=PACKING_TOL * vol / dt,
+                           cache=self._lcp_cache, max_iterations=100)
+        if not res.converged:
+            raise SolverDiverged(
+                f"packing complementarity of the species did not converge (KKT error"
+                f" {res.kkt_error:.2e})", self.t, self.n, "p")
+        p[cand] = res.x
+        return p.reshape(pk.shape), res.iterations
+
+    def _check_species(self, cs, us, vs, ps):
+        """Finiteness and bounds of the new fields: cα >= 0, Σ cα <= the peak packing (2.50)."""
+        gr = self.grid
+        for a, name in enumerate(self.species_names()):
+            for field_name, arr in ((f"c[{name}]", cs[a]), (f"u[{name}]", us[a]),
+                                    (f"v[{name}]", vs[a]), (f"p[{name}]", ps[a])):
+                if not np.all(np.isfinite(arr)):
+                    bad = np.argwhere(~np.isfinite(arr))[0]
+                    raise SolverDiverged("non-finite value", self.t, self.n, field_name,
+                                         _where(gr, bad))
+            if cs[a].min() < -BOUNDS_TOL * self.c_star:
+                at = np.unravel_index(np.argmin(cs[a]), cs[a].shape)
+                raise SolverDiverged(
+                    f"negative volume fraction {cs[a].min():.3g}", self.t, self.n,
+                    f"c[{name}]", _where(gr, at))
+        _, _, peak = species_limits(cs, self._diameters, self.c_star, self._sigma)
+        total = cs.sum(0)
+        if total.max() - peak > BOUNDS_TOL * peak:
+            at = np.unravel_index(np.argmax(total), total.shape)
+            raise SolverDiverged(
+                f"mixture volume fraction {total.max():.4f} above the largest packing"
+                f" c* = {peak:.4g} beyond {BOUNDS_TOL:.0%}", self.t, self.n, "c", _where(gr, at))
+
+
+def _held_deficit(lim: np.ndarray, cs: np.ndarray) -> np.ndarray:
+    """Deficit c*α − cα of every species, negative only by the mixture's own overfill.
+
+    A species beyond its limit while another species may still fill the cell (the large grains
+    below η c*, eq. 2.52, in a mixture short of c*; or large grains at c whose interstices are
+    filled, eq. 2.54) is held where it is — packed, incompressible — not pushed apart; only
+    when every species is beyond its limit is the overfill, the least excess, pushed back (for
+    identical species Σ cβ − c, as in the monodisperse scheme).
+    """
+    loosest = (lim - cs).max(axis=0)
+    return np.maximum(lim - cs, np.minimum(loosest, 0.0))
+
+
+def _to_u_all(cs):
+    """Face means of every species at all u faces (walls: the wall cell's value)."""
+    pad = np.concatenate([cs[:, :1, :], cs, cs[:, -1:, :]], axis=1)
+    return 0.5 * (pad[:, 1:, :] + pad[:, :-1, :])
+
+
+def _to_v_all(cs):
+    """Face means of every species at all v faces (walls: the wall cell's value)."""
+    pad = np.concatenate([cs[:, :, :1], cs, cs[:, :, -1:]], axis=2)
+    return 0.5 * (pad[:, :, 1:] + pad[:, :, :-1])
+
+
+def _species_weights(c_lo, c_hi, packed_lo, packed_hi, x_lo, x_hi, vel, c_ref):
+    """Donor weights of a species at each face as seen by its low- and high-index cells.
+
+    As the monodisperse weights (:func:`femgran.fv.solver._side_weights`), with the packed
+    receiving cell's weight 1 replaced by the species' share of it.
+    """
+    forward = vel >= 0.0
+    c_up = np.where(forward, c_lo, c_hi) / c_ref
+    w_lo = np.where(forward, c_up, np.maximum(c_up, packed_lo * x_lo))
+    w_hi = np.where(forward, np.maximum(c_up, packed_hi * x_hi), c_up)
+    return w_lo, w_hi
