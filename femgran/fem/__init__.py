@@ -11,6 +11,9 @@ transport of c — the scheme of :mod:`femgran.fv` step for step.
 - :mod:`femgran.fem.lcp`: bounded linear VIs (packing switch, friction) on SNES ``vinewtonrsls``;
 - :mod:`femgran.fem.friction`: the link operator, link loads and the friction projection;
 - :mod:`femgran.fem.solver`: :class:`FEMSolver`, the backend ``"fem"`` of :func:`femgran.run.run`;
+- :mod:`femgran.fem.fluid`: the ambient fluid (the two-phase step, mirroring the FV one) and
+  the fluid alone on any mesh (:class:`~femgran.fem.fluid.FractionalStepFluid`, BDM1/DG0);
+- :mod:`femgran.fem.turbulence`: k–ε of the ambient fluid;
 - :mod:`femgran.fem.mesh`: the channel mesh with shared-facet ghosts, deposit-profile bins;
 - :mod:`femgran.fem.output`: the VTX ParaView writer.
 

@@ -1,4 +1,9 @@
-r"""The FEniCSx backend: the thesis's dry monodisperse model on RTCF1 / DQ0 (DESIGN.md §3.1).
+r"""The FEniCSx backend: the thesis's monodisperse model on RTCF1 / DQ0 (DESIGN.md §3.1).
+
+Dry, with the buoyancy of a fluid at rest (``physics.fluid = "buoyancy"``: the solids' gravity
+reduced to (γ − γ0)/γ g, no fluid unknowns), or in a moving fluid (``"laminar"`` or
+``"k-epsilon"``: the two-phase model 2.25–2.27 with 2.14–2.16, whose step is
+:mod:`femgran.fem.fluid`'s with :mod:`femgran.fem.turbulence`, mirroring :mod:`femgran.fv.fluid`).
 
 Unknowns: the solid velocity u in lowest-order Raviart–Thomas on quadrilaterals (RTCF1, one
 normal flux per facet: the staggered grid in UFL), the volume fraction c and the packing
@@ -58,13 +63,14 @@ from femgran.fem import terms
 from femgran.fem.friction import LinkFriction, Overburden, wall_friction
 from femgran.fem.lcp import BoundedVI, set_options
 from femgran.fem.mesh import ColumnBins, channel_mesh
-from femgran.fem.viscous import ViscousStep
+from femgran.fem.viscous import ViscousStep, cell_above, rheology_pressure
 from femgran.fv.solver import (
     BOUNDS_TOL,
     EMPTY,
     ENERGY_TOL,
     FRICTION_TOL,
     MASS_FLOOR,
+    MOVING_FLUIDS,
     PACKED,
     PACKING_TOL,
     SolverDiverged,
@@ -103,6 +109,15 @@ SUBSTEPS: dict[str, tuple[str, dict]] = {
     "packing": ("femgran_packing_", {}),  # over femgran.fem.lcp.DEFAULT_OPTIONS
     "friction": ("femgran_friction_", {}),  # over femgran.fem.lcp.DEFAULT_OPTIONS
     "rheology": ("femgran_rheology_", {}),  # over femgran.fem.viscous.DEFAULT_OPTIONS
+    # the two phases' coupled predictor (femgran.fem.fluid): BiCGStab, right-preconditioned by
+    # the exact 2×2 per-facet inverse (a shell PC), stopping on the true residual as the FV's
+    "fluid_predictor": (
+        "femgran_fluid_predictor_",
+        {"ksp_type": "bcgs", "ksp_pc_side": "right", "ksp_norm_type": "unpreconditioned",
+         "ksp_rtol": 1.0e-12, "ksp_atol": 1.0e-30, "ksp_max_it": 2000},
+    ),
+    # the joint (p0, p) VI (femgran.fem.fluid), over femgran.fem.lcp.DEFAULT_OPTIONS
+    "fluid_pressure": ("femgran_fluid_pressure_", {}),
 }
 
 
@@ -110,10 +125,11 @@ def check_supported(scene: Scene) -> None:
     """Raise :class:`SceneError` for scene features the FEM backend does not model (yet)."""
     errors = []
     sp = scene.species[0] if scene.species else None
-    if scene.physics.fluid != "none":
+    if scene.physics.fluid in MOVING_FLUIDS and viscous_rheology(scene):
         errors.append(
-            f"physics.fluid: {scene.physics.fluid!r} is not in the fem backend yet (dry scenes"
-            " only); use --set physics.fluid=none"
+            f"physics.fluid: {scene.physics.fluid!r} runs with the thesis's Coulomb projection"
+            " only in the fem backend, not with the tensor form's viscous step; use --set"
+            " physics.coulomb=thesis --set numerics.fem.friction=projection"
         )
     if scene.physics.collisions:
         errors.append(
@@ -195,7 +211,7 @@ def _options(scene: Scene, substep: str) -> tuple[str, dict]:
 
 
 class FEMSolver:
-    """The RTCF1/DQ0 finite-element scheme for a dry monodisperse scene.
+    """The RTCF1/DQ0 finite-element scheme for a monodisperse scene, dry or in a fluid.
 
     Args:
         scene: a validated scene (checked by :func:`check_supported` before any mesh is built).
@@ -204,6 +220,9 @@ class FEMSolver:
     Attributes:
         mesh: the DOLFINx mesh; V, Q: the RTCF1 and DQ0 spaces.
         c, p, u: volume fraction, packing pressure (Pa) and velocity (RT normal fluxes, m^2/s).
+        fluid: the ambient fluid (:class:`~femgran.fem.fluid.FluidPhase`) for
+            ``physics.fluid = "laminar"`` or ``"k-epsilon"``, else None (no fluid unknowns,
+            no fluid solve).
         t: simulated time (s); n: steps taken; dt: time step (s).
     """
 
@@ -217,7 +236,17 @@ class FEMSolver:
         self.gamma, self.c_star = sp.density, sp.packing
         alpha = math.radians(scene.geometry.gravity_angle)
         g = scene.physics.gravity
-        self.gx, self.gy = g * math.sin(alpha), -g * math.cos(alpha)
+        # buoyancy only (physics.fluid = "buoyancy"), as the FV backend: the fluid is at rest
+        # with a hydrostatic pressure, ∇p0 = γ0 g, so −c ∇p0 leaves the solids the reduced
+        # weight c (γ − γ0) g (thesis 2.9 with u0 = 0, no drag); the inertia stays γ c
+        fluid = scene.physics.fluid
+        buoy = scene.fluid.density / self.gamma if fluid == "buoyancy" else 0.0
+        self.gx = g * math.sin(alpha) * (1.0 - buoy)
+        self.gy = -g * math.cos(alpha) * (1.0 - buoy)
+        # the gravity of the grains' weight (potential energy, overburden, bed-link load): the
+        # momentum's, but reduced in a moving fluid, whose pressure carries γ0 g
+        red = 1.0 - scene.fluid.density / self.gamma if fluid in MOVING_FLUIDS else 1.0
+        self.weight_gx, self.weight_gy = self.gx * red, self.gy * red
         self.t, self.n = 0.0, 0
 
         self.spec = channel_spec(scene)
@@ -243,6 +272,11 @@ class FEMSolver:
         elif self.tan_phi > 0 or self.tan_phi_wall > 0:
             self._build_friction(meshdata.facet_tags)
         self._lam = None  # friction impulses of the last step (warm start)
+        self.fluid = None  # the ambient fluid's unknowns and sub-steps (laminar, k-epsilon)
+        if scene.physics.fluid in MOVING_FLUIDS:
+            from femgran.fem.fluid import FluidPhase
+
+            self.fluid = FluidPhase(self)
         self._reference_state()
 
     def _reference_state(self) -> None:
@@ -251,7 +285,7 @@ class FEMSolver:
         self._ke0 = self.kinetic_energy()
         self._pe0 = self.potential_energy() + self._ke0
         self.mass0 = self.masses()[0]
-        self._energy_scale = self.mass0 * abs(self.gy) * self.scene.h0 + self._ke0
+        self._energy_scale = self.mass0 * abs(self.weight_gy) * self.scene.h0 + self._ke0
 
     def set_fractions(self, fraction) -> None:
         """Replace the volume fraction by ``fraction(x, y)`` at the cell centres (m → 1).
@@ -322,7 +356,8 @@ class FEMSolver:
         self.f_volume = fem.form(q * m.dx)
         self.f_mass = fem.form(self.gamma * c * m.dx)
         x = ufl.SpatialCoordinate(self.mesh)
-        self.f_potential = fem.form(-self.gamma * c * (self.gx * x[0] + self.gy * x[1]) * m.dx)
+        self.f_potential = fem.form(
+            -self.gamma * c * (self.weight_gx * x[0] + self.weight_gy * x[1]) * m.dx)
 
     def _build_geometry(self) -> None:
         V = self.V
@@ -414,8 +449,17 @@ class FEMSolver:
         self._dy = dy
 
     def _friction_pressure(self, p_owned: np.ndarray) -> np.ndarray:
-        """Pressure that loads friction (Pa, owned cells): p, or the overburden where larger."""
-        rho_g = self.gamma * self.c.x.array[: self._nq] * (-self.gy)
+        """Pressure that loads friction (Pa, owned cells): p, or the overburden where larger.
+
+        The tensor form's viscosity is loaded by p, or in loose surface cells by the weight of
+        their own grains (:func:`femgran.fem.viscous.rheology_pressure`): the overburden,
+        twice the mean stress at a free face, holds the collapsing column.
+        """
+        c = self.c.x.array[: self._nq]
+        rho_g = self.gamma * c * (-self.weight_gy)
+        if self.viscous is not None:
+            return rheology_pressure(p_owned, cell_above(self._overburden, c), rho_g,
+                                     self._dy, self.c_star)
         return np.maximum(p_owned, self._overburden(rho_g))
 
     # ------------------------------------------------------------------------------------------
@@ -477,11 +521,18 @@ class FEMSolver:
         return self.bins.x.copy(), self.bins.integrate(cv) / (self.bins.dx * self.c_star)
 
     def kinetic_energy(self) -> float:
-        """½ Σ_e γ c_up ΔV_e u_e² per metre of depth (J/m), facet masses by donor."""
+        """Kinetic energy per metre of depth (J/m).
+
+        ½ Σ_e γ c_up ΔV_e u_e² (facet masses by donor), with a fluid plus
+        ½ Σ_e γ0 (1 − c̄) ΔV_e u0_e².
+        """
         nv = self._nv
         U = self.u.x.array[:nv]
         c_up = self._upwind(tuple(s[:nv] for s in self._c_sides), U)
-        return 0.5 * self.gamma * self._sum(c_up * self.mass_geometric[:nv] * U**2)
+        ke = 0.5 * self.gamma * self._sum(c_up * self.mass_geometric[:nv] * U**2)
+        if self.fluid is not None:
+            ke += self.fluid.kinetic_energy()
+        return ke
 
     def potential_energy(self) -> float:
         """Potential energy −∫ ρ g·x dV per metre of depth (J/m), relative to the origin."""
@@ -510,7 +561,7 @@ class FEMSolver:
         nv = self.V.dofmap.index_map.size_global
         nq = self.Q.dofmap.index_map.size_global
         counts = structured_counts(self.spec)
-        return {
+        out = {
             "cells": nq,
             "dofs": nv + 2 * nq,
             "element": "rt0-dg0 (RTCF1 velocity, DQ0 c and p)",
@@ -520,6 +571,10 @@ class FEMSolver:
             "friction": ("projection" if self.friction is not None
                          else "regularised" if self.viscous is not None else "none"),
         }
+        if self.fluid is not None:
+            out["dofs"] += self.fluid.dofs()
+            out["fluid"] = self.scene.physics.fluid
+        return out
 
     def paraview_writer(self, out):
         """A VTX (ADIOS2 BP4) time series of c, p and the cell-centre velocity."""
@@ -530,6 +585,8 @@ class FEMSolver:
     # ------------------------------------------------------------------------------------------
     def step(self) -> StepInfo:
         """Advance one time step; raises :class:`SolverDiverged` on failure."""
+        if self.fluid is not None:  # both phases: femgran.fem.fluid
+            return self.fluid.step()
         info = StepInfo()
         tim = info.timings
         t0 = time.perf_counter()
@@ -547,7 +604,8 @@ class FEMSolver:
         lam = self._lam
         friction, viscous = self.friction, self.viscous
         if friction is not None or viscous is not None:
-            half_weight = 0.5 * self.gamma * self.c.x.array[: self._nq] * (-self.gy) * self._dy
+            half_weight = (0.5 * self.gamma * self.c.x.array[: self._nq] * (-self.weight_gy)
+                           * self._dy)
             p_load = self._friction_pressure(pk)
         if friction is not None:
             friction.set_masses((self.inner / mass)[: self._nv])
@@ -674,8 +732,12 @@ class FEMSolver:
         m_dt = (self.inner * mass / self.dt)[:nv]
         if update:
             self._u_fric.x.array[:] = uk
-            self.viscous.update(self._u_fric, p_load, self.c.x.array[: self._nq],
-                                half_weight, m_dt)
+            # the walls' Coulomb term is loaded by the weight above (the bed's normal
+            # stress) as the projection's: by p, a launched block decelerates at 3.85 m/s²
+            # instead of g tan φ = 4.78 (its dilating ends carry no p)
+            c = self.c.x.array[: self._nq]
+            p_wall = np.maximum(pk, self._overburden(self.gamma * c * (-self.weight_gy)))
+            self.viscous.update(self._u_fric, p_load, c, half_weight, m_dt, p_wall)
         sol, reason = self.viscous.solve(m_dt * (U0 + gp)[:nv])
         if reason < 0:
             raise SolverDiverged(f"viscous step: KSP diverged (reason {reason})",

@@ -47,13 +47,36 @@ rectangles. Walls are free-slip for the viscous stress (no jump term on exterior
 **Coulomb walls.** A boundary term with the same regularised law,
 ∫ β (u·t)(v·t) ds, β = μ_w p_w/√(u_t² + δ_w²), at the wall vertices (vertex quadrature: one
 diagonal entry per wall-adjacent facet), with δ_w = δ h (the wall slip rate u_t/h at the
-sign width δ) and p_w the friction pressure at the wall vertex (the mean of its cells, plus
-the weight of the half cell between the cell centres and the bed at the bed).
+sign width δ) and p_w the wall pressure at the wall vertex (the mean of its cells, plus the
+weight of the half cell between the cell centres and the bed at the bed). The solver loads
+the walls by max(p, overburden) — the weight above is the bed's normal stress — and η by
+:func:`rheology_pressure`.
+
+**The pressure of η.** p in η is p_η = max(p, ½ ρ|g|Δy (1 − c_above/c*)):
+the LCP's packing pressure, or in a loose surface cell the weight of its own grains. Loading
+η by the overburden (the weight above), as the friction projection does, holds the
+collapsing column: near a free face the mean stress is about half the overburden, and
+tan 26° ≈ ½ (:func:`rheology_pressure` has the measurements).
+
+**The strain rate of η.** The velocity whose strain sets η is that of the grains
+(:meth:`ViscousStep.material_velocity`): a facet with an (almost) empty cell on one side,
+e.g. the top facet of a partly filled surface cell, falls freely and moves no material; its
+velocity is replaced by the opposite facet's of the fuller cell, blended by the fill ratio
+of the two cells. Without it the free fall reads as fast shear at the vertices of the packed
+cells under the surface, η drops there and a 20° heap slides (0.1–0.4 m/s measured).
 
 **η at cells and vertices.** The cell viscosity uses the cell strain sym ∇_h u plus the mean
 of L over the cell's vertices; the vertex viscosity uses L_v plus the vertex mean of the cell
 strains (one lumped projection of the full distributional strain). Pressure and fill fraction
 at a vertex are the means over its cells.
+
+**Measured, not adopted.** The deviatoric operator ∫ 2η dev D(u):dev D(v) with
+|γ̇| = √(2 D′:D′) (removing the bulk viscosity of the compressible grains) made the a = 2
+column run out less (2.07 against 2.46 x0 at 2 cm, η loaded by p where packed and the
+overburden elsewhere) and a 20° heap slide (0.05–0.16 m/s, with every load tried);
+|γ̇| = √(2 D:D) (the norm) instead of the thesis's invariant (2√|det D| in 2-D, 0 for
+uniaxial strain): 20° heap at rest with both, runout 2.76 x0 at 1 cm with the load
+max(p, ½ ρ|g|Δy) (this module's load without the exposure factor: 2.92 x0).
 """
 
 from __future__ import annotations
@@ -70,12 +93,72 @@ from femgran.fem.friction import _drop_small
 from femgran.fem.lcp import set_options
 from femgran.meshing import TAGS
 
-__all__ = ["ViscousStep", "jump_lifting", "DEFAULT_OPTIONS"]
+__all__ = ["ViscousStep", "jump_lifting", "rheology_pressure", "DEFAULT_OPTIONS"]
 
 #: Default options of the viscous solve: the matrix is symmetric positive definite but its
 #: viscosity spans η_min .. η_max (1e5 Pa s): a direct solve (PETSc's LU in serial, MUMPS in
 #: parallel), as in the prototype.
 DEFAULT_OPTIONS: dict[str, object] = {"ksp_type": "preonly", "pc_type": "lu"}
+
+
+def rheology_pressure(p, c_above, weight_density, dy: float, c_star: float) -> np.ndarray:
+    """The pressure that loads η (Pa): p_η = max(p, ½ ρ|g| Δy (1 − c_above/c*)).
+
+    The LCP's packing pressure p where the grains are in contact; in a loose cell at the free
+    surface (p = 0: a partly filled cell, a surface row loosened by numerical dilation) the
+    weight of its own grains on their base, ½ ρ|g|Δy, times its exposure 1 − c_above/c* (1
+    under an empty cell, 0 under a full one), so that loose cells inside the body (a dilating
+    failure zone, the flowing layer) keep the thesis's switch: no contact, no pressure.
+
+    Measured (DESIGN.md §3.1; dry a = 2 column, μ(I), Δt = 1 ms, runout at t = 1 s unless
+    stated; 20° heap and launched block (wall 26° = φ) of tests/fem/test_tensor_rheology.py,
+    1 cm cells; all with :meth:`ViscousStep.material_velocity` and the walls loaded by
+    max(p, overburden)):
+
+    ====================================== ============ ============ ========= ============
+    load of η                              runout 2 cm  runout 1 cm  20° heap  block decel
+    ====================================== ============ ============ ========= ============
+    max(p, overburden) (before, no         1.84         1.89 (1.5 s) rests     4.77
+    material velocity)
+    p where packed, overburden elsewhere   2.46 (1.5 s) 2.53         rests     -
+    p + overburden of all loose cells      -            1.81 (1.5 s) rests     4.76
+    p + overburden of loose surface cells  -            2.12         rests     4.74
+    p alone                                2.73         3.18         slides    -
+    this (0.5 cm: 2.89)                    2.40         2.92         rests     4.52
+    ====================================== ============ ============ ========= ============
+
+    (g tan φ = 4.785 m/s²; with the walls also loaded by this p_η the block decelerates at
+    3.85 m/s².)
+
+    The overburden is about twice the mean stress near a free face (σ_xx = 0 there, so
+    p ≈ σ_yy/2), and μ·overburden ≈ tan 26° ρ g z holds the face: the column stands.
+
+    Args:
+        p: packing pressure of the owned cells (Pa).
+        c_above: volume fraction of the cell above each (-).
+        weight_density: ρ|g| = γ c |g| of the owned cells (N/m³).
+        dy: row height Δy (m).
+        c_star: packing c* (-).
+    """
+    exposure = np.clip(1.0 - c_above / c_star, 0.0, 1.0)
+    return np.maximum(p, 0.5 * weight_density * dy * exposure)
+
+
+def cell_above(overburden, values: np.ndarray) -> np.ndarray:
+    """Values of the cell above every owned cell (0 above the top row), structured channel.
+
+    Args:
+        overburden: the solver's :class:`femgran.fem.friction.Overburden` (its column and
+            row indices, grid shape and communicator).
+        values: values at the owned cells.
+    """
+    grid = np.zeros(overburden.shape)
+    np.add.at(grid, (overburden.column, overburden.row), values)
+    total = np.empty_like(grid)
+    overburden.comm.Allreduce(grid, total, op=MPI.SUM)
+    above = np.zeros_like(total)
+    above[:, :-1] = total[:, 1:]
+    return above[overburden.column, overburden.row]
 
 
 def jump_lifting(u, psi, m):
@@ -183,6 +266,59 @@ class ViscousStep:
         set_options(prefix, opts, ksp.setFromOptions)
         self.ksp = ksp
         self.last = {}  # diagnostics of the last update (η ranges)
+        self._build_material_sides()
+
+    def _build_material_sides(self) -> None:
+        """For every owned inner facet: its two cells and the opposite facet in each."""
+        V = self.V
+        dm = V.dofmap.list  # local dofs 0..3 of a quadrilateral: bottom, left, right, top
+        opposite = dm[:, [3, 2, 1, 0]]
+        cells = np.repeat(np.arange(dm.shape[0], dtype=np.int32), 4)
+        dof, opp = dm.ravel(), opposite.ravel()
+        order = np.argsort(dof, kind="stable")
+        dof, opp, cells = dof[order], opp[order], cells[order]
+        nv = V.dofmap.index_map.size_local
+        first = np.searchsorted(dof, np.arange(nv))
+        count = np.searchsorted(dof, np.arange(nv), side="right") - first
+        self._inner = np.flatnonzero(count == 2)  # owned facets with a cell on either side
+        k = first[self._inner]
+        qdof = self.Q.dofmap.list[:, 0]  # the DQ0 dof of every local cell
+        self._side_cell = (qdof[cells[k]], qdof[cells[k + 1]])
+        self._side_opp = (opp[k], opp[k + 1])
+        # the RT dofs of the field ±(1, 0) or ±(0, 1) normal to each facet: ±|e|, with the sign
+        # of the dof's orientation, so that U_o a_e/a_o carries facet o's velocity to facet e
+        axis = fem.Function(V)
+        axis.interpolate(lambda x: np.vstack([np.ones_like(x[0]), np.ones_like(x[0])]))
+        self._axis = axis.x.array.copy()
+        self._c_local = fem.Function(self.Q)
+        self.u_material = fem.Function(V)
+
+    def material_velocity(self, U: fem.Function, c_cell: np.ndarray) -> fem.Function:
+        """The velocity of the grains for the strain rate of η (module docs).
+
+        A facet between a cell with grains and an (almost) empty one has a velocity that moves
+        no material (e.g. the top facet of a partly filled surface cell falls freely); as
+        strain it would read as a large compaction of that cell and, through the vertex
+        means, as fast shear of the packed cells beside it. Each facet's velocity is blended,
+        with weight w = c_min/c_max of its two cells, with the velocity of the opposite facet
+        of the fuller cell (zero-gradient extrapolation of the grains' velocity): unchanged
+        between cells of equal fill, extrapolated where one side is empty.
+        """
+        cf = self._c_local
+        cf.x.array[: self._nq] = c_cell
+        cf.x.scatter_forward()
+        c = cf.x.array
+        c0, c1 = c[self._side_cell[0]], c[self._side_cell[1]]
+        hi = np.maximum(c0, c1)
+        w = np.where(hi > 0, np.minimum(c0, c1) / np.where(hi > 0, hi, 1.0), 1.0)
+        o = np.where(c0 >= c1, self._side_opp[0], self._side_opp[1])
+        u = U.x.array
+        e = self._inner
+        out = self.u_material.x.array
+        out[:] = u
+        out[e] = w * u[e] + (1.0 - w) * u[o] * self._axis[e] / self._axis[o]
+        self.u_material.x.scatter_forward()
+        return self.u_material
 
     # ------------------------------------------------------------------------------------------
     def vertex_mean(self, cell_values: np.ndarray) -> np.ndarray:
@@ -220,7 +356,8 @@ class ViscousStep:
         return np.clip(fill, 0.0, 1.0) * eta
 
     def update(self, U: fem.Function, p_cell: np.ndarray, c_cell: np.ndarray,
-               half_cell_weight: np.ndarray, mass_dt: np.ndarray) -> None:
+               half_cell_weight: np.ndarray, mass_dt: np.ndarray,
+               p_wall: np.ndarray | None = None) -> None:
         """Assemble M/Δt + K(η) + W(β) for η, β of the velocity ``U`` (the last iterate).
 
         Args:
@@ -229,9 +366,11 @@ class ViscousStep:
             c_cell: volume fraction of the owned cells (-).
             half_cell_weight: ρ|g|Δy/2 of the owned cells (Pa), added at bed vertices.
             mass_dt: M/Δt of the owned RT dofs, 0 on walls.
+            p_wall: pressure of the owned cells that loads the Coulomb walls (Pa); the
+                friction pressure ``p_cell`` if None.
         """
         prm = self.prm
-        d_cell, d_vert = self.strains(U)
+        d_cell, d_vert = self.strains(self.material_velocity(U, c_cell))
         fill_c = c_cell / prm["c_star"]
         p_v = self.vertex_mean(p_cell)
         fill_v = self.vertex_mean(fill_c)
@@ -244,7 +383,8 @@ class ViscousStep:
         wall_len = self._wall_len[: self._np]
         u_t = np.where(self.on_wall, self._yp.getArray(readonly=True)
                        / np.where(self.on_wall, wall_len, 1.0), 0.0)
-        p_w = p_v + np.where(self.bed, self.vertex_mean(half_cell_weight), 0.0)
+        p_w = p_v if p_wall is None else self.vertex_mean(p_wall)
+        p_w = p_w + np.where(self.bed, self.vertex_mean(half_cell_weight), 0.0)
         delta_w = prm["delta"] * prm["h"]
         beta = np.where(self.on_wall, prm["mu_wall"] * p_w / np.sqrt(u_t**2 + delta_w**2), 0.0)
         self.beta.x.array[: self._np] = beta

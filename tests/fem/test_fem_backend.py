@@ -28,7 +28,10 @@ def no_mesh(monkeypatch):
 
 
 @pytest.mark.parametrize("name, overrides, message", [
-    ("set1", [], "physics.fluid: 'k-epsilon' is not in the fem backend"),
+    ("set1", [], "physics.collisions: the collisional stress"),
+    ("set1", ["physics.collisions=false", "physics.coulomb=tensor",
+              "numerics.fem.friction=regularised"],
+     "physics.fluid: 'k-epsilon' runs with the thesis's Coulomb projection only"),
     ("set1", ["physics.fluid=none"], "physics.collisions: the collisional stress"),
     ("set1", DRY[:2] + ["numerics.fem.friction=regularised"],
      "numerics.fem.friction: only 'projection'"),

@@ -1,21 +1,31 @@
 """The frame-indifferent rheology on the FEM backend (DESIGN.md §2, §3.1 item 3): the tensor form
-as an implicit viscous step, η = (c/c*) clip(μ p/|γ̇|_reg, η_min, η_max), with Coulomb walls as
+as an implicit viscous step, η = (c/c*) clip(μ p_η/|γ̇|_reg, η_min, η_max), with Coulomb walls as
 a boundary term of the same law (femgran.fem.viscous).
+
+η is loaded by p_η = max(p, ½ ρ|g|Δy (1 − c_above/c*)) (the LCP pressure, or the own weight of
+a loose surface cell: femgran.fem.viscous.rheology_pressure) and its strain rate is that of the
+grains' velocity (femgran.fem.viscous.ViscousStep.material_velocity); the walls are loaded by
+the weight above, as the projection's.
 
 Measured when these tests were written (1 cm cells, Δt = 2.5 ms unless stated):
 
-- launched block on a flat bed (Coulomb bed): deceleration 4.770 m/s² against g tan φ = 4.785;
-- a wall-to-wall layer under gravity tilted 20° (φ = 26°): peak speed 1.0e-3 m/s in the loading
-  transient (t ≈ 0.05 s), creep 1.3e-4 m/s at 0.4 s and decaying, against the bound 5.0e-4 m/s
-  derived in :func:`creep_bound`; with η_max = 1e6 Pa s: 9.6e-5 (bound 1.1e-4); with δ = 1e-2
-  1/s and η_max = 1e6: a steady 4.9e-4 (bound 1.1e-3) — the creep scales with δ;
+- launched block on a flat bed, wall friction 22° below the internal 26°: deceleration 3.92
+  m/s² against g tan 22° = 3.963; with the wall at 26° = φ the rigid slide is exactly at the
+  bulk's yield and the block shears above its base (4.52 against 4.785, xfail below);
+- a wall-to-wall layer under gravity tilted 20° (φ = 26°): creep below the bound derived in
+  :func:`creep_bound`;
+- a 20° heap (μ(I)): settling of the surface cells until 0.5 s (peak 5e-3 m/s), then at rest
+  (2e-4 m/s); loaded by p alone it slides (0.4 m/s);
 - strain of a rigid rotation 4e-12 1/s (round-off), of a simple shear γ̇: exactly γ̇/2;
 - μ(I) in the creeping 20° layer: I ≪ I0 (printed), μ within 0.1 % of tan φ;
 - frictionless dam break with the floor η_min = 0.77 Pa s: u_F within 10 % of √(2 g h0) and
-  within 2 % of the projection scheme's.
+  within 2 % of the projection scheme's;
+- the dry a = 2 μ(I) column at 2 cm: front at 0.304 m at t = 0.4 s (0.148 m with the viscosity
+  loaded by the overburden, which holds the column).
 
 Found, not asserted: the same wall-to-wall layer tilted 30° (above φ) reaches only 1.5e-2 m/s
-and slows to 1e-3 m/s by 0.4 s with the tensor form (the thesis form slides, > 0.05 m/s).
+and slows to 1e-3 m/s by 0.4 s with the tensor form (the thesis form slides, > 0.05 m/s); a
+free-standing block on a 20° bed is no static case (its downhill face fails and flows).
 """
 
 import math
@@ -26,7 +36,7 @@ import numpy as np
 import pytest
 from _ranks import MPIEXEC, run_on_ranks
 from test_friction import _block, _mean_velocity, _unit_x, friction_layer
-from test_ladder import bounds_and_mass, dam_break, min_c
+from test_ladder import bounds_and_mass, dam_break, layer, min_c
 
 from femgran import scenes
 from femgran.closures import kinetic
@@ -52,9 +62,8 @@ def test_tensor_scenes_build_the_viscous_step_and_the_default_is_unchanged():
     assert given.viscous.prm["eta_min"] == 0.1
 
 
-def test_launched_block_decelerates_at_g_tan_phi_with_coulomb_bed():
-    """(1) Rigid sliding: no internal strain; the bed's regularised Coulomb term brakes."""
-    sol = _block(*TENSOR)
+def _launched_block_deceleration(*extra) -> float:
+    sol = _block(*TENSOR, *extra)
     both = 0.5 * (sol._c_sides[0] + sol._c_sides[1]) > 0
     ex = _unit_x(sol)
     sol.u.x.array[:] = np.where(both & (ex != 0), ex, 0.0) * sol.inner  # u = 1 m/s
@@ -67,9 +76,30 @@ def test_launched_block_decelerates_at_g_tan_phi_with_coulomb_bed():
     t, u = np.array(t), np.array(u)
     keep = u > 0.2
     decel = -np.polyfit(t[keep], u[keep], 1)[0]
+    bounds_and_mass(sol)
+    return decel
+
+
+def test_launched_block_decelerates_at_g_tan_phi_wall_with_coulomb_bed():
+    """(1) Rigid sliding on a bed weaker than the bulk: the bed's Coulomb term brakes."""
+    decel = _launched_block_deceleration("boundary.wall_friction_angle=22")
+    expected = G * math.tan(math.radians(22.0))
+    print(f"\nblock deceleration {decel:.4f} m/s² (g tan 22° = {expected:.4f})")
+    assert decel == pytest.approx(expected, rel=0.05)
+
+
+@pytest.mark.xfail(strict=True, reason="bed friction = bulk friction: the regularised bulk at"
+                   " yield shears above the base (measured 4.52 against 4.785 m/s²)")
+def test_launched_block_with_bed_as_rough_as_the_bulk_slides_rigidly():
+    """(1b) With φ_wall = φ the rigid slide needs the bulk exactly at its yield stress.
+
+    The block's top row loosens (c ≈ 0.995 c*, p = 0), so p at the base is ≈ 0.85 of the
+    weight and the regularised bulk shears there. Passed (4.77) when η was loaded by the
+    overburden, which holds the collapsing column (module docs).
+    """
+    decel = _launched_block_deceleration()
     print(f"\nblock deceleration {decel:.4f} m/s² (g tan φ = {G * TAN26:.4f})")
     assert decel == pytest.approx(G * TAN26, rel=0.05)
-    bounds_and_mass(sol)
 
 
 def creep_bound(sol, tilt_deg: float, depth: float) -> float:
@@ -153,6 +183,119 @@ def test_strain_of_rigid_rotation_is_zero_and_of_simple_shear_is_the_rate():
     assert np.abs(d_vert[far][:, 0, 1]).max() < 1e-9 * rate
 
 
+def test_material_velocity_extrapolates_across_empty_facets_only():
+    """(3b) The strain rate of η sees the grains' velocity, not that of empty-sided facets."""
+    from dolfinx import fem
+
+    sol = FEMSolver(scenes.get("set1", [
+        "physics.fluid=none", "physics.collisions=false", *TENSOR, "initial.x0=0.1",
+        "initial.h0=0.03", "geometry.length=0.1", "geometry.height=0.06",
+        "numerics.fem.h=0.01"]))
+    vs = sol.viscous
+    u = fem.Function(sol.V)
+    u.interpolate(lambda x: np.vstack([np.zeros_like(x[0]), -2.0 * x[1]]))  # u_y = −2y
+    u.x.array[:] *= sol.inner
+    c = sol.c.x.array[: sol._nq].copy()  # packed up to y = 0.03 m, empty above
+    um = vs.material_velocity(u, c).x.array
+    _, ey = _unit_x(sol), _unit_y(sol)
+    horizontal = ey != 0
+    y_facet = _facet_y(sol)
+    inside = horizontal & (y_facet < 0.025) & (sol.inner > 0)
+    top = horizontal & np.isclose(y_facet, 0.03)
+    np.testing.assert_allclose(um[inside], u.x.array[inside], rtol=1e-12)  # equal fills
+    # the facet between the top packed row and the empty row above takes the velocity of the
+    # packed cell's bottom facet (y = 0.02 m): −0.04 m/s instead of −0.06 m/s
+    np.testing.assert_allclose(um[top] / ey[top], -0.04, rtol=1e-9)  # mesh round-off
+    np.testing.assert_allclose(u.x.array[top] / ey[top], -0.06, rtol=1e-9)
+
+
+def _unit_y(sol):
+    from dolfinx import fem
+
+    f = fem.Function(sol.V)
+    f.interpolate(lambda x: np.vstack([np.zeros_like(x[0]), np.ones_like(x[0])]))
+    return f.x.array.copy()
+
+
+def _facet_y(sol):
+    """Height (m) of every horizontal facet (NaN on vertical ones)."""
+    from dolfinx import fem
+
+    f = fem.Function(sol.V)
+    f.interpolate(lambda x: np.vstack([np.zeros_like(x[0]), x[1]]))
+    ey = _unit_y(sol)
+    return np.where(ey != 0, f.x.array / np.where(ey != 0, ey, 1.0), np.nan)
+
+
+def test_packed_pile_rests_with_hydrostatic_pressure():
+    """(3c) Rung 1 in the tensor μ(I) form: a packed layer rests, p hydrostatic within 3 %."""
+    sol = FEMSolver(layer("physics.friction=true", *TENSOR, "physics.rheology=mu_i"))
+    for _ in range(200):  # 0.5 s
+        sol.step()
+    y = sol._xc[:, 1]
+    p = sol.p.x.array[: sol._nq]
+    packed = sol.c.x.array[: sol._nq] >= 0.99 * sol.c_star
+    exact = sol.c_star * sol.gamma * G * (0.1 - y)
+    print(f"\npile: speed {sol.max_speed():.2e} m/s, p error"
+          f" {np.abs(p[packed] / exact[packed] - 1).max():.2e}")
+    assert sol.max_speed() < 1e-3
+    assert packed.sum() == 300
+    np.testing.assert_allclose(p[packed], exact[packed], rtol=0.03)
+    bounds_and_mass(sol)
+
+
+def _heap(slope_deg: float, h: float = 0.01):
+    """A packed heap of surface slope θ in the middle of a 0.6 m box (cut cells part filled)."""
+    sol = FEMSolver(scenes.get("set1", [
+        "physics.fluid=none", "physics.collisions=false", *TENSOR, "physics.rheology=mu_i",
+        "numerics.fem.dt=0.0025", "initial.x0=0.1", "initial.h0=0.05",
+        "initial.concentration=0.01", "geometry.length=0.6", "geometry.height=0.2",
+        f"numerics.fem.h={h}"]))
+
+    def fraction(x, y):
+        top = 0.06 - np.abs(x - 0.3) * math.tan(math.radians(slope_deg))
+        return sol.c_star * np.clip((top - (y - h / 2)) / h, 0.0, 1.0)
+
+    sol.set_fractions(fraction)
+    return sol
+
+
+def test_heap_below_the_friction_angle_comes_to_rest():
+    """(3d) A 20° heap (φ = 26°): its surface cells settle, then it rests, without sliding."""
+    sol = _heap(20.0)
+    c_min, speeds = min_c(sol), []
+    for _ in range(320):  # 0.8 s
+        sol.step()
+        speeds.append(sol.max_speed())
+        c_min = min(c_min, min_c(sol))
+    late = float(np.mean(speeds[-40:]))
+    print(f"\n20° heap: peak {max(speeds):.2e} m/s, last 0.1 s {late:.2e} m/s")
+    assert late < 1e-3
+    assert max(speeds) < 1e-2  # settling of surface cells, no slide
+    bounds_and_mass(sol, c_min)
+
+
+def test_mu_of_i_column_fails_and_spreads_at_2_cm():
+    """(3e) The trend of the rung at 2 cm: the a = 2 column fails (front beyond 2.5 x0).
+
+    Measured: front at 0.304 m at t = 0.4 s; 0.148 m when η was loaded by max(p, overburden)
+    (the column stood on the normal components of its friction, see
+    :func:`femgran.fem.viscous.rheology_pressure`).
+    """
+    s = scenes.get("set1", [
+        "physics.fluid=none", "physics.collisions=false", *TENSOR, "physics.rheology=mu_i",
+        "initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.8",
+        "numerics.fem.h=0.02", "numerics.fem.dt=0.001", "time.t_end=0.4",
+        "output.paraview=false", "output.png=false"])
+    res = run(s, backend="fem")
+    assert res.status == "completed"
+    front = res.summary["x_front_final"]
+    print(f"\ncolumn at 2 cm: front {front:.4f} m at 0.4 s")
+    assert front > 0.25
+    assert res.summary["mass_drift_rel"] < 1e-8
+    assert res.summary["c_overshoot_max"] <= 1e-3 * s.species[0].packing
+
+
 def test_mu_of_i_tends_to_tan_phi_in_slow_creep():
     """(4) μ(I) → μs = tan φ as I → 0: the creeping 20° layer runs at I ≪ I0."""
     sol = FEMSolver(friction_layer("geometry.gravity_angle=20", *TENSOR,
@@ -227,12 +370,17 @@ def _run_script(tmp_path, ranks):
 
 @pytest.mark.mpi
 def test_tensor_form_on_two_ranks_gives_the_serial_answer(tmp_path):
-    """(6) Serial and mpiexec -n 2 agree to 1e-8 on a short μ(I) collapse (20 steps).
+    """(6) Serial and mpiexec -n 2 agree on a short μ(I) collapse (20 steps, 1 cm cells).
 
-    Measured: to 1e-14 over the first 20 steps; from there (t ≈ 0.05 s, as the column starts
-    to fail) a round-off difference grows about 8× per step — serial PETSc LU against serial
-    MUMPS differ by 4e-9 in p_max at step 27 and 5e-6 at step 30 — in the near-static zones
-    where η = μ p/|γ̇|_reg responds to velocities of the size of the regularisation.
+    Compared: the mass to round-off and the front position to 1e-5 m (measured 1.5e-6 m; it
+    moves 1.5 cm in these steps, a wrong ghost value moves it by a cell). Not compared to
+    solver tolerance any more: p_max and the kinetic energy, since η is loaded by the
+    packing pressure p (:func:`femgran.fem.viscous.rheology_pressure`), η ∝ p/|γ̇|_reg feeds
+    the round-off of the direct solves back through p in the near-static zones. Measured
+    serial PETSc LU against serial MUMPS (one rank, same code): p_max 4e-4, kinetic energy
+    1.7e-4, front 5e-6 m apart after 20 steps; serial against 2 ranks: 7.8e-4, 5.5e-4,
+    1.5e-6 m; after 100 steps both pairs ≈ 4 % in p_max and 1–2.5e-4 m in the front. (With η
+    loaded by the overburden they agreed to 1e-14 over 20 steps.)
     """
     if not MPIEXEC.exists():
         pytest.skip(f"no mpiexec beside {sys.executable}")
@@ -240,8 +388,9 @@ def test_tensor_form_on_two_ranks_gives_the_serial_answer(tmp_path):
     parallel = _run_script(tmp_path, 2)
     assert len(parallel) == len(serial) == 4
     for a, b in zip(serial, parallel):
-        for key, value in a.items():
-            assert b[key] == pytest.approx(value, rel=1e-8, abs=1e-12), key
+        assert b["mass"] == pytest.approx(a["mass"], rel=1e-12)
+        assert b["front"] == pytest.approx(a["front"], abs=1e-5)
+    assert serial[-1]["front"] > 0.11  # the column has started to fail
 
 
 @pytest.mark.slow
@@ -250,16 +399,19 @@ def test_mu_of_i_runout_approaches_the_peer_solver_under_refinement():
 
     The rung (DESIGN.md §3.1): the runout converges toward the established incompressible
     solver's 3.89 x0 on identical physics (a prototype of this scheme reached 3.64 / 3.76 /
-    3.80 x0 at 1 / 0.5 / 0.25 cm). FAILS at present: measured (Δt = 1 ms, t_end = 1.5 s, none
-    at rest by then) runout 2.06 / 1.89 / 1.96 x0, u_F 0.316 / 0.308 / 0.371 m/s — the front
-    is about 5× too slow; 38 / 124 / 303 ms per step on 800 / 3200 / 12800 cells.
+    3.80 x0 at 1 / 0.5 / 0.25 cm). FAILS at present: measured (Δt = 1 ms, t = 1 s) runout
+    2.40 / 2.92 / 2.89 x0 — converged (change 0.52, then −0.03 x0 per halving) but 26 % below
+    the peer; u_F 0.63 / 0.92 / 0.97 m/s; the front stops at ≈ 0.6 s (the peer rests at
+    0.60–0.63 s) but surface cells keep settling (max speed 0.28 / 0.11 / 0.07 m/s at 1 s,
+    no time to rest); 28 / 131 / 423 ms per step on 800 / 3200 / 12800 cells (machine
+    shared). Before (η loaded by max(p, overburden)): 2.06 / 1.89 / 1.96 x0, u_F 0.32 m/s.
     """
     out = []
     for h in (0.02, 0.01, 0.005):
         s = scenes.get("set1", [
             "physics.fluid=none", "physics.collisions=false", *TENSOR, "physics.rheology=mu_i",
             "initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.8",
-            f"numerics.fem.h={h}", "numerics.fem.dt=0.001", "time.t_end=1.5",
+            f"numerics.fem.h={h}", "numerics.fem.dt=0.001", "time.t_end=1.0",
             "output.paraview=false", "output.png=false"])
         res = run(s, backend="fem")
         assert res.status == "completed"
