@@ -1,4 +1,4 @@
-"""The ``femgran`` command line: list | show | validate | advise | mesh | demo | run.
+"""The ``femgran`` command line: list | show | validate | advise | mesh | demo | run | bench.
 
 Every command validates its scene first and stops with the validation message (exit status 2)
 before any mesh is built or file written. Only MPI rank 0 prints.
