@@ -5,7 +5,9 @@ its cell-centre value, the RTCF1 field interpolated into DQ0 vectors (the mean o
 velocities of opposite facets, as the FV writer averages its face velocities). Open
 ``fields.bp`` in ParaView with the ADIOS2 VTX reader. With a fluid (``physics.fluid =
 "laminar"``) the fluid's cell-centre velocity ``u_fluid`` and pressure ``p_fluid`` are written
-beside them; with k–ε also ``k``, ``epsilon`` and the eddy viscosity ``mu_t``.
+beside them; with k–ε also ``k``, ``epsilon`` and the eddy viscosity ``mu_t``. With several
+species c and p are the totals, the velocity the mass-weighted mixture's, and each species'
+volume fraction ``c_<name>`` is written beside them.
 """
 
 from __future__ import annotations
@@ -25,6 +27,9 @@ class FEMParaView:
         W = fem.functionspace(solver.mesh, ("DQ", 0, (2,)))
         self.velocity = fem.Function(W, name="u_solid")
         fields = [solver.c, solver.p, self.velocity]
+        # several species (femgran.fem.species): c and p are the totals, u the mass-weighted
+        # mixture velocity; every species' c beside them
+        fields += list(getattr(solver, "cs", []))
         self.fluid_velocity = None
         if getattr(solver, "fluid", None) is not None:
             self.fluid_velocity = fem.Function(W, name="u_fluid")

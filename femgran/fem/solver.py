@@ -76,7 +76,7 @@ from femgran.fv.solver import (
     SolverDiverged,
     StepInfo,
 )
-from femgran.initial import initial_fractions
+from femgran.initial import effective_species, initial_fractions
 from femgran.meshing import channel_spec, structured_counts
 from femgran.scene import Scene, SceneError
 
@@ -136,8 +136,9 @@ def check_supported(scene: Scene) -> None:
             "physics.collisions: the collisional stress is not in the fem backend yet; use"
             " --set physics.collisions=false"
         )
-    if len(scene.species) != 1 or scene.initial.split_fraction is not None:
-        errors.append("species: the fem backend solves one solid species (binary: issue 6)")
+    species = effective_species(scene)
+    if len(species) > 1:
+        errors += _species_errors(scene, species)
     if scene.physics.rheology != "coulomb" and not viscous_rheology(scene):
         errors.append(
             f"physics.rheology: {scene.physics.rheology!r} needs the tensor form with the"
@@ -197,6 +198,31 @@ def check_supported(scene: Scene) -> None:
         raise SceneError(errors, scene.name)
 
 
+def _species_errors(scene: Scene, species) -> list[str]:
+    """What the fem backend's N-species path (:mod:`femgran.fem.species`) does not model."""
+    errors = []
+    if scene.physics.fluid in MOVING_FLUIDS:
+        errors.append(
+            f"physics.fluid: several species run dry or with buoyancy only in the fem backend"
+            f" (physics.fluid = 'none' | 'buoyancy'), got {scene.physics.fluid!r}; use --set"
+            " physics.fluid=buoyancy, or --backend fv"
+        )
+    if viscous_rheology(scene):
+        errors.append(
+            "numerics.fem.friction: several species need the thesis's friction projection in"
+            " the fem backend; use --set physics.coulomb=thesis --set"
+            " numerics.fem.friction=projection"
+        )
+    if len({sp.packing for sp in species}) != 1:
+        errors.append("species: the packing closures (2.50-2.54) need one loose packing c for"
+                      f" all species, got {[sp.packing for sp in species]}")
+    if len({sp.diameter for sp in species}) > 1 and len(species) != 2:
+        errors.append(f"species: species of different sizes are modelled as binary mixtures"
+                      f" (2.50-2.54); got {len(species)} species of"
+                      f" {len({sp.diameter for sp in species})} sizes")
+    return errors
+
+
 def viscous_rheology(scene: Scene) -> bool:
     """Whether a scene runs the tensor form as an implicit viscous step (:mod:`.viscous`)."""
     return (scene.physics.coulomb == "tensor"
@@ -225,6 +251,14 @@ class FEMSolver:
             no fluid solve).
         t: simulated time (s); n: steps taken; dt: time step (s).
     """
+
+    def __new__(cls, scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD):
+        """Several (or split) species are solved by :class:`~femgran.fem.species.FEMMixture`."""
+        if cls is FEMSolver and len(effective_species(scene)) > 1:
+            from femgran.fem.species import FEMMixture
+
+            cls = FEMMixture
+        return super().__new__(cls)
 
     def __init__(self, scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD):
         check_supported(scene)
@@ -689,8 +723,14 @@ class FEMSolver:
         self.g_centre.interpolate(self.G)
         self.g_vertex.x.array[:] = self._assemble(self.f_g_vertex) / self._lumped_p1
 
-    def _predict(self, mass) -> None:
-        """(iii) (M/Δt + A(G)) Û = M (U°/Δt + I_h g), walls Û = 0."""
+    def _predict(self, mass, U_old=None, gravity_flux=None) -> None:
+        """(iii) (M/Δt + A(G)) Û = M (U°/Δt + I_h g), walls Û = 0.
+
+        ``U_old`` and ``gravity_flux`` (local arrays) default to u and the solids' gravity; a
+        species of :class:`~femgran.fem.species.FEMMixture` passes its own.
+        """
+        U_old = self.u.x.array if U_old is None else U_old
+        gravity_flux = self.gravity_flux if gravity_flux is None else gravity_flux
         A = self.A
         A.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(A, self.f_momentum, bcs=[self.bc])
@@ -699,7 +739,7 @@ class FEMSolver:
         m_dt = (self.inner * mass / self.dt)[:nv]
         self._diag.setArray(m_dt)
         A.setDiagonal(self._diag, addv=PETSc.InsertMode.ADD_VALUES)
-        rhs = (self.inner * mass * (self.u.x.array / self.dt + self.gravity_flux))[:nv]
+        rhs = (self.inner * mass * (U_old / self.dt + gravity_flux))[:nv]
         self._rhs.setArray(rhs)
         self.ksp.solve(self._rhs, self._sol)
         reason = self.ksp.getConvergedReason()

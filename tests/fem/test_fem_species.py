@@ -1,0 +1,146 @@
+"""N solid species in the FEM backend (thesis §2.3–2.4, §5.2.1; issue 6, FEM half).
+
+Split invariance (figure 5.9): a monodisperse column run as two identical species gives the
+monodisperse FEM front and total solid pressure, both species moving alike; the binary step is
+the FV's (:mod:`femgran.fv.species`) to round-off without friction; 2 MPI ranks give the serial
+answer.
+"""
+
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from _ranks import MPIEXEC, run_on_ranks
+
+from femgran import scenes
+from femgran.fem.solver import FEMSolver
+from femgran.fem.species import FEMMixture, held_deficit, species_limits
+from femgran.run import run
+
+DRY = ["physics.fluid=none", "physics.collisions=false", "initial.aspect_ratio=2",
+       "geometry.length=0.8", "numerics.fem.h=0.02", "output.paraview=false",
+       "output.png=false"]
+BINARY = ["physics.fluid=none", "physics.collisions=false", "numerics.fem.h=0.02",
+          "numerics.fv.dx=0.02", "numerics.fem.dt=0.001", "numerics.fv.dt=0.001",
+          "output.paraview=false", "output.png=false"]
+
+
+@pytest.fixture(scope="module")
+def mono_run():
+    return run(scenes.get("set1", DRY + ["time.t_end=0.3"]), backend="fem")
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.25, 0.5])
+def test_split_species_give_the_monodisperse_front_and_pressure(mono_run, fraction):
+    res = run(scenes.get("set1", DRY + ["time.t_end=0.3", f"initial.split_fraction={fraction}"]),
+              backend="fem")
+    assert res.status == "completed"
+    assert res.summary["species"][0]["name"].endswith("-a")
+    m, s = mono_run.series, res.series
+    assert np.array_equal(m["t"], s["t"])
+    # measured at t <= 0.3 s (F = 0, 0.25, 0.5): front 6.5e-8, 6.7e-8, 1.4e-7 m; corner
+    # pressure 6.1e-7, 6.2e-7, 7.2e-7 of its largest value: the step (xi) iterations stop at
+    # 1 mm/s and the friction VIs at 1e-7 m/s on slightly different iterates
+    assert np.abs(s["x_front"] - m["x_front"]).max() < 1e-5
+    assert np.abs(s["p_corner"] - m["p_corner"]).max() < 1e-5 * m["p_corner"].max()
+    assert res.summary["mass_drift_rel"] < 1e-13
+
+
+def test_split_species_move_with_the_same_velocity():
+    mono = FEMSolver(scenes.get("set1", DRY))
+    sol = FEMSolver(scenes.get("set1", DRY + ["initial.split_fraction=0.25"]))
+    assert isinstance(sol, FEMMixture) and not isinstance(mono, FEMMixture)
+    for _ in range(40):
+        mono.step()
+        sol.step()
+    nq = sol._nq
+    ca, cb = (c.x.array[:nq] for c in sol.cs)
+    # measured after 40 steps: c 5.6e-10, velocities 4.3e-8 m/s, total pressure
+    # 9.9e-9 of max p
+    assert np.abs(ca - 0.25 / 0.75 * cb).max() < 1e-8
+    assert sol.max_speed() > 0.1  # the column is collapsing
+    ua, ub = (u.x.array[: sol._nv] / sol.length[: sol._nv] for u in sol.us)  # m/s
+    assert np.abs(ua - ub).max() < 1e-7  # the friction VI's tolerance
+    np.testing.assert_allclose(sol.c.x.array[:nq], mono.c.x.array[:nq], rtol=0, atol=1e-8)
+    p = sol.p_species.x.array[: 2 * nq].reshape(nq, 2)
+    assert np.abs(p[:, 0] - 0.25 * p.sum(1)).max() < 1e-6 * p.max()  # measured 2.3e-7
+    assert np.abs(p.sum(1) - mono.p.x.array[:nq]).max() < 1e-6 * p.max()
+
+
+def test_frictionless_binary_is_the_fv_scheme_to_round_off():
+    """B1.1 (0.7 + 3 mm, σ = 1.4), dry and frictionless, 2 cm cells, 0.2 s: the FEM mixture
+    step is the FV's (measured: fronts 3e-12 m, centres of mass 5e-13 m, segregation index
+    1e-13, corner pressure 1.2e-8 Pa of 3.2 kPa)."""
+    s = scenes.get("B1.1", BINARY + ["time.t_end=0.2", "physics.friction=false"])
+    fem, fv = run(s, backend="fem"), run(s, backend="fv")
+    assert fem.status == fv.status == "completed"
+    a, b = fem.series, fv.series
+    assert np.array_equal(a["t"], b["t"])
+    names = [sp.name for sp in s.species]
+    for key in ["x_front", "segregation_index"] + [f"{k}_{n}" for n in names
+                                                    for k in ("x_cm", "y_cm", "x_front")]:
+        assert np.abs(a[key] - b[key]).max() < 1e-9, key
+    for n in names:
+        np.testing.assert_allclose(a[f"mass_{n}"], b[f"mass_{n}"], rtol=1e-12)
+    assert np.abs(a["p_corner"] - b["p_corner"]).max() < 1e-9 * b["p_corner"].max()
+    assert a["x_front"][-1] > 1.5 * a["x_front"][0]  # it did flow
+
+
+def test_species_limits_of_identical_species_and_the_held_deficit():
+    cs = np.array([[0.1, 0.3, 0.0], [0.2, 0.35, 0.0]])
+    lim, peak = species_limits(cs, [0.003, 0.003], 0.6, 1.4)
+    np.testing.assert_allclose(lim, [[0.4, 0.25, 0.6], [0.5, 0.3, 0.6]])
+    assert peak == 0.6
+    # the overfilled cell (0.65 > 0.6) pushes back the overfill, the others keep their room
+    np.testing.assert_allclose(held_deficit(lim, cs), [[0.3, -0.05, 0.6], [0.3, -0.05, 0.6]])
+    # a species beyond its limit while the other still has room is held (deficit 0)
+    np.testing.assert_allclose(held_deficit(np.array([[0.1], [0.5]]), np.array([[0.2], [0.1]])),
+                               [[0.0], [0.4]])
+
+
+SCRIPT = textwrap.dedent(
+    """
+    import json
+
+    from mpi4py import MPI
+
+    from femgran import scenes
+    from femgran.diagnostics import FRONT_THRESHOLD, front_position
+    from femgran.fem.solver import FEMSolver
+
+    s = scenes.get("B1.1", ["physics.fluid=none", "physics.collisions=false",
+                            "numerics.fem.h=0.02", "numerics.fem.dt=0.001"])
+    sol = FEMSolver(s, MPI.COMM_WORLD)
+    rows = []
+    for n in range(1, 101):
+        sol.step()
+        if n % 25 == 0:
+            x, h = sol.deposit_profile()
+            xc, yc, cs = sol.species_fields()
+            rows.append({"front": front_position(x, h, FRONT_THRESHOLD * s.h0),
+                         "masses": sol.masses(), "kinetic": sol.kinetic_energy(),
+                         "p_corner": sol.corner_pressure(),
+                         "fines_y": float((cs[0] * yc).sum() / cs[0].sum())})
+    if MPI.COMM_WORLD.rank == 0:
+        print(json.dumps(rows))
+    """
+)
+
+
+@pytest.mark.skipif(not MPIEXEC.exists(), reason="no mpiexec beside the interpreter")
+def test_binary_run_on_two_ranks_gives_the_serial_answer(tmp_path):
+    """B1.1 dry with friction, 2 cm, 0.1 s (measured: fronts to 1.7e-11 m, kinetic energy
+    1.7e-8 and corner pressure 4.8e-8 relative, masses 2e-16)."""
+    serial = run_on_ranks(tmp_path, SCRIPT, "species_on_ranks.py", 1)
+    parallel = run_on_ranks(tmp_path, SCRIPT, "species_on_ranks.py", 2)
+    assert serial[-1]["kinetic"] > 1.0  # flowing
+    for a, b in zip(serial, parallel):
+        assert abs(a["front"] - b["front"]) < 1e-4
+        np.testing.assert_allclose(b["masses"], a["masses"], rtol=1e-12)
+        for key in ("kinetic", "p_corner", "fines_y"):
+            assert b[key] == pytest.approx(a[key], rel=1e-6), key
+
+
+if __name__ == "__main__":
+    sys.exit(pytest.main([__file__, "-v"]))
