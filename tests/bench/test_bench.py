@@ -7,6 +7,7 @@ to 1 cm for every method included, the FV reference and the FEM thesis form.
 """
 
 import csv
+import json
 import math
 import os
 from pathlib import Path
@@ -231,10 +232,15 @@ def test_stability_chart_has_one_map_per_variant(tmp_path):
 
 def test_timeout_ends_the_run_and_its_ranks(tmp_path):
     spec = bench.make_spec("fem rt0-dg0 thesis projection", 0.01, 2.5e-3, ranks=2)
-    rec = bench.execute(spec, "set1", [*bench.CAMPAIGN_DEFAULTS, *TINY], tmp_path, timeout=1.0)
+    # 10 s of simulated time: the run cannot complete within the 1 s limit
+    rec = bench.execute(spec, "set1", [*bench.CAMPAIGN_DEFAULTS, *TINY, "time.t_end=10",
+                                       "time.stop_at_rest=false"], tmp_path, timeout=1.0)
     assert rec["status"] == "timeout" and "1 s" in rec["message"]
     assert bench.classify(rec) == "timeout"
-    assert not (tmp_path / spec.name / "summary.json").exists()
+    # ended before it completed: no summary, or (mpiexec passes the signal on as an interrupt)
+    # the run's own "interrupted" summary with the output kept so far
+    summary = tmp_path / spec.name / "summary.json"
+    assert not summary.exists() or json.loads(summary.read_text())["status"] == "interrupted"
     # no process of this run (mpiexec, its proxy or a rank) is left
     run_dir = str(tmp_path / spec.name).encode()
     left = []
