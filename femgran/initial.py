@@ -9,11 +9,15 @@ column is a layer of thickness h0 that follows the inclined bed. ``y_start`` lif
 the bed.
 
 - ``column``: one species at ``concentration`` × c (c: loose packing).
-- ``layered`` (table 3.3, sets A): large grains (species 1) at c up to ``h2`` h0; small grains
-  (species 0) fill the interstices of the large packing up to ``min(h1, h2)`` h0 with
-  c1 = (1 − √(d1/d2)) c (1 − c), the Fedors–Landel optimum c*(X2 = 1/(2 − c)) − c (eq. 2.50,
-  the same level as the interstitial-void limit of criterion 2.54); from ``h2`` to ``h1`` h0
-  the small grains alone at c.
+- ``layered`` (table 3.3, sets A): large grains (species 1) at c up to ``h2`` h0; where small
+  grains (species 0) fill the interstices, up to ``min(h1, h2)`` h0, the layer is the
+  Fedors–Landel optimum of eq. 2.50 — the composition X2 = 1/(2 − c) at which the small
+  spheres fill the voids of the large packing (thesis §2.4.1), at its packing
+  c*opt = c + (1 − √(d1/d2)) c (1 − c): c2 = c*opt/(2 − c), c1 = c*opt (1 − c)/(2 − c)
+  (0.5558 and 0.2223 for the A sets), so Σ c = c*opt exactly, on the mixture's packing limit;
+  from ``h2`` to ``h1`` h0 the small grains alone at c. (Large grains at c with the small
+  ones at the 2.54 fill, c2 = 0.6 and c1 = 0.178, would be X2 = 0.771, whose packing
+  c*(X2) = 0.743 the layer's Σ c = 0.778 exceeds.)
 - ``mixture`` (table 3.3, sets B): a homogeneous mixture with X1 = ``small_fraction`` packed at
   the Fedors–Landel mixture packing c*(d1/d2, X2 = 1 − X1) (eq. 2.50).
 - ``split_fraction`` F (a monodisperse scene run as two identical species, thesis §5.2.1):
@@ -27,7 +31,11 @@ import math
 
 import numpy as np
 
-from femgran.closures.packing import interstitial_fill, mixture_packing
+from femgran.closures.packing import (
+    mixture_packing,
+    optimal_large_fraction,
+    peak_mixture_packing,
+)
 from femgran.scene import Scene, Species
 
 __all__ = ["effective_species", "bed_height", "initial_fractions", "percent_small"]
@@ -81,15 +89,18 @@ def initial_fractions(scene: Scene, x: np.ndarray, y: np.ndarray) -> list[np.nda
     ratio = small.diameter / large.diameter
     if ini.kind == "layered":
         c_large = large.packing
-        # the interstitial limit of eq. 2.54 itself, so the layer sits exactly on that
-        # threshold (c*(X2 = 1/(2 − c)) − c is the same number up to rounding, which can
-        # fall an ulp short of it)
-        fill = float(interstitial_fill(ratio, c_large))
+        # the Fedors–Landel optimum (module docstring): its c1 is c* − c2 of eq. 2.51 at the
+        # layer's own composition, so the small grains sit on their packing limit
+        c_opt = float(peak_mixture_packing(ratio, c_large))
+        x_large = float(optimal_large_fraction(c_large))
+        fill_large = c_opt * x_large
+        fill = c_opt - fill_large
         # A layer of zero height holds nothing, not even on the bed line eta = 0 (A.1 has no
         # small grains, A.7 no large ones), which vertex-based interpolation points sample.
         large_zone = inside & (eta <= ini.h2) & (ini.h2 > 0)
         small_zone = inside & (eta <= ini.h1) & (ini.h1 > 0)
-        c2 = np.where(large_zone, c_large, 0.0)
+        filled = large_zone & small_zone
+        c2 = np.where(large_zone, np.where(filled, fill_large, c_large), 0.0)
         c1 = np.where(small_zone, np.where(large_zone, fill, small.packing), 0.0)
         return [ini.concentration * c1, ini.concentration * c2]
     if ini.kind == "mixture":
@@ -101,10 +112,15 @@ def initial_fractions(scene: Scene, x: np.ndarray, y: np.ndarray) -> list[np.nda
 
 
 def percent_small(scene: Scene, n: int = 400) -> float | None:
-    """The thesis's "% small" of the initial column, 100 (h0 x0)^-1 ∫∫ c1/(c1 + c2) dx dy.
+    """The thesis's "% small" of the initial column: the small grains' share of its solid volume.
 
-    Evaluated with the midpoint rule on n × n points of the column (table 3.3 caption); None for
-    a monodisperse scene.
+    100 ∫∫ c1 dx dy / ∫∫ (c1 + c2) dx dy over the column, by the midpoint rule on n × n points.
+    Table 3.3's caption prints 100 (h0 x0)^-1 ∫∫ c1/(c1 + c2) dx dy, the area mean of the local
+    share; the two agree for the homogeneous B columns, but for the layered A columns only the
+    volume share reproduces the table's values (11/20/27/47/70 % are exactly the volume shares
+    of large grains at c = 0.6 with c1 = 0.222 in their interstices; the area mean of that
+    column is 9/18/27/51/76 %), so the table reports the volume (equal densities: mass) share.
+    None for a monodisperse scene.
     """
     if len(scene.species) != 2 or scene.initial.split_fraction is not None:
         return None
@@ -113,6 +129,5 @@ def percent_small(scene: Scene, n: int = 400) -> float | None:
     xb = np.broadcast_to(x, (n, n))
     y = bed_height(scene, xb) + s[:, None] * scene.h0
     c1, c2 = initial_fractions(scene, xb, y)
-    tot = c1 + c2
-    frac = np.divide(c1, tot, out=np.zeros_like(tot), where=tot > 0)
-    return 100.0 * float(frac.mean())
+    total = float((c1 + c2).sum())
+    return 100.0 * float(c1.sum()) / total if total > 0 else 0.0

@@ -3,7 +3,9 @@
 One solid species, dry (optionally with the collisional stress of the two-phase model), with
 the buoyancy of a fluid at rest, or in a moving fluid (``physics.fluid = "laminar"`` or
 ``"k-epsilon"``: the two-phase model 2.25–2.27 with 2.14–2.16, the fluid's sub-steps in
-:mod:`femgran.fv.fluid` and :mod:`femgran.fv.turbulence`).
+:mod:`femgran.fv.fluid` and :mod:`femgran.fv.turbulence`). Several solid species (dry, in a
+fluid at rest or in a moving fluid) are solved by :mod:`femgran.fv.species` and
+:mod:`femgran.fv.species_fluid`.
 
 One time step, as the thesis's steps (i)–(xi) with its set-valued parts solved as what they are:
 
@@ -135,12 +137,6 @@ def check_supported(scene: Scene) -> None:
 def _species_errors(scene: Scene, species) -> list[str]:
     """What the N-species path (:mod:`femgran.fv.species`) does not model (yet)."""
     errors = []
-    if scene.physics.fluid in MOVING_FLUIDS:
-        errors.append(
-            f"physics.fluid: the fv backend couples a moving fluid to one solid species only,"
-            f" got {scene.physics.fluid!r} with {len(species)} species; use"
-            " --set physics.fluid=buoyancy (fluid at rest) or none"
-        )
     if scene.physics.collisions:
         errors.append("physics.collisions: the fv backend's collisional stress is monodisperse;"
                       " use --set physics.collisions=false with several species")

@@ -28,10 +28,15 @@ limit η c* − c1 lies below the mixture's c*: in a dilated mixture with η c* 
 large grains are packed and held while the small ones still fall through them (§2.4.2): the
 fines percolate to the base and the large grains are left on top.
 
-Not modelled here (``check_supported`` says so): a moving fluid (the two-phase sub-steps of
-:mod:`femgran.fv.fluid` are monodisperse), the collisional stress, the regularised friction and
-the Coulomb part of the solid–solid force with tan φβα (2.38), which acts on relative shear
-rates between species.
+The Coulomb part of the solid–solid force (2.38, tan φβα on the relative shear rates of two
+species) is a bounded impulse on relative link velocities, solved with the species' own shear
+in one QP (:mod:`femgran.fv.interspecies`); it vanishes where species move alike (split
+species). A moving fluid (``physics.fluid = "laminar"`` or ``"k-epsilon"``) is
+:mod:`femgran.fv.species_fluid`: per-species drag and buoyancy, the mixture constraint and the
+drag work of every species in k–ε.
+
+Not modelled here (``check_supported`` says so): the collisional stress and the regularised
+friction with several species.
 """
 
 from __future__ import annotations
@@ -52,11 +57,14 @@ from femgran.closures.packing import (
     small_packing_limit,
 )
 from femgran.fv.grid import Grid
+from femgran.fv.interspecies import joint_friction, pair_bounds, pair_tangents
 from femgran.fv.lcp import solve_box_qp
 from femgran.fv.solver import (
     BOUNDS_TOL,
     EMPTY,
+    FRICTION_TOL,
     MASS_FLOOR,
+    MOVING_FLUIDS,
     PACKED,
     PACKING_TOL,
     FVSolver,
@@ -110,7 +118,7 @@ def species_limits(cs: np.ndarray, diameters, loose_packing: float, sigma: float
 
 
 class FVMixture(FVSolver):
-    """The staggered FV scheme for N >= 2 solid species (dry, or with a fluid at rest).
+    """The staggered FV scheme for N >= 2 solid species: dry, in a fluid at rest or moving.
 
     Attributes (besides those of :class:`FVSolver`, which hold mixture totals here: c = Σ cα,
     p = Σ pα, u and v the mass-weighted mixture velocity):
@@ -136,10 +144,16 @@ class FVMixture(FVSolver):
         phi_w = scene.boundary.wall_friction_angle
         walls = scene.boundary.solid_wall
         self._params = []
+        moving = scene.physics.fluid in MOVING_FLUIDS
+        #: gravity of the moving fluid's momentum (m/s²)
+        self.fluid_gravity = (g * math.sin(alpha), -g * math.cos(alpha))
         for sp_ in self.species:
             buoy = scene.fluid.density / sp_.density if scene.physics.fluid == "buoyancy" else 0.0
             gx = g * math.sin(alpha) * (1.0 - buoy)
             gy = -g * math.cos(alpha) * (1.0 - buoy)
+            # the weight of the grains (energy, overburden, bed-link load): reduced in a moving
+            # fluid, whose pressure carries γ0 g (as FVSolver)
+            red = 1.0 - scene.fluid.density / sp_.density if moving else 1.0
             pw = sp_.friction_angle if phi_w is None else phi_w
             if walls == "no-slip":
                 tw = math.inf
@@ -148,11 +162,14 @@ class FVMixture(FVSolver):
             else:
                 tw = math.tan(math.radians(pw))
             self._params.append({
-                "gamma": sp_.density, "gx": gx, "gy": gy, "weight_gx": gx, "weight_gy": gy,
+                "gamma": sp_.density, "gx": gx, "gy": gy, "weight_gx": gx * red,
+                "weight_gy": gy * red,
                 "tan_phi": math.tan(math.radians(sp_.friction_angle)) if fr else 0.0,
                 "tan_phi_wall": tw,
             })
         self._diameters = [sp_.diameter for sp_ in self.species]
+        # the Coulomb part of the solid–solid interaction (2.38), femgran.fv.interspecies
+        self._pairs = pair_tangents([p["tan_phi"] for p in self._params])
         self._sigma = scene.physics.sieving_sigma
         xc, yc = gr.cell_centres()
         self.cs = np.array(initial_fractions(scene, xc, yc))
@@ -163,8 +180,13 @@ class FVMixture(FVSolver):
         self.n = 0
         self.fluid = None
         self._lcp_cache: dict = {}
+        self._fric_cache: dict = {}
         self._lams = [(None, None)] * n
         self._sync()
+        if moving:
+            from femgran.fv.species_fluid import MixtureFluid
+
+            self.fluid = MixtureFluid(self)
         self.masses0 = self.masses()
         self.mass0 = sum(self.masses0)
         # the species' weights for the energy budget's scale (FVSolver.step)
@@ -226,6 +248,8 @@ class FVMixture(FVSolver):
             mu = p["gamma"] * gr.upwind_u(c, ui) * gr.cell_volume
             mv = p["gamma"] * gr.upwind_v(c, vi) * gr.cell_volume
             ke += float(0.5 * (np.sum(mu * ui**2) + np.sum(mv * vi**2)))
+        if self.fluid is not None:
+            ke += self.fluid.kinetic_energy(gr, self.c)
         return ke
 
     def potential_energy(self) -> float:
@@ -266,15 +290,22 @@ class FVMixture(FVSolver):
         """Run-contract metadata of the discretisation."""
         gr = self.grid
         n = len(self.species)
-        return {"cells": gr.n_cells, "dofs": n * (gr.n_cells * 2 + gr.n_u + gr.n_v),
-                "grid": [gr.nx, gr.ny], "dx": gr.dx, "friction": self.num.friction,
-                "species": n}
+        out = {"cells": gr.n_cells, "dofs": n * (gr.n_cells * 2 + gr.n_u + gr.n_v),
+               "grid": [gr.nx, gr.ny], "dx": gr.dx, "friction": self.num.friction,
+               "species": n}
+        if self.fluid is not None:
+            out["dofs"] += self.fluid.dofs(gr)
+            out["fluid"] = self.scene.physics.fluid
+        return out
 
     # ------------------------------------------------------------------------------------------
     def _advance(self, dt: float, level: int) -> StepInfo:
         state = (self.cs, self.us.copy(), self.vs.copy(), self.ps, list(self._lams), self.t,
                  self.n)
+        fluid_state = self.fluid.save() if self.fluid is not None else None
         try:
+            if self.fluid is not None:
+                return self.fluid.step(self, dt)
             return self._step(dt)
         except _CourantExceeded as exc:
             if level >= self.num.max_halvings:
@@ -282,6 +313,8 @@ class FVMixture(FVSolver):
                     f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
                     self.t, self.n, "c", _where(self.grid, exc.cell)) from None
             self.cs, self.us, self.vs, self.ps, self._lams, self.t, self.n = state
+            if self.fluid is not None:
+                self.fluid.restore(fluid_state)
             self._sync()
             first = self._advance(0.5 * dt, level + 1)
             n = self.n
@@ -296,6 +329,7 @@ class FVMixture(FVSolver):
                 timings={k: first.timings.get(k, 0) + second.timings.get(k, 0)
                          for k in set(first.timings) | set(second.timings)},
                 substeps=first.substeps + second.substeps,
+                frozen_faces=first.frozen_faces + second.frozen_faces,
             )
 
     def _step(self, dt: float) -> StepInfo:
@@ -336,6 +370,9 @@ class FVMixture(FVSolver):
             with self._species(a, cs_old[a]):
                 p_load.append(self._friction_pressure(pk[a]))
         lams = list(self._lams)
+        p_pair = pk.copy()
+        joint = projection and bool(self._pairs)
+        lam_joint = getattr(self, "_lam_joint", (None, None))
         pred = None
         for k in range(1, num.max_iterations + 1):
             t0 = time.perf_counter()
@@ -350,7 +387,12 @@ class FVMixture(FVSolver):
             tim["predictor"] = tim.get("predictor", 0.0) + t1 - t0
             P = pk.sum(0)
             us_, vs_ = [], []
-            for a in range(n):
+            if joint:  # own shear and interaction of all species, one QP (2.38, 2.49)
+                us_, vs_, lam_joint, its = self._joint_friction(
+                    pred, pk, P, du, dv, c0u, c0v, cu, cv, m_u, m_v, p_load, p_pair, cs_old,
+                    lam_joint)
+                info.friction_iterations += its
+            for a in range(n if not joint else 0):
                 gpu, gpv = self._pressure_response(a, pk[a], P, du[a], dv[a], c0u, c0v, cu, cv)
                 u0, v0 = pred[a]
                 us_a, vs_a = u0, v0
@@ -390,6 +432,7 @@ class FVMixture(FVSolver):
                 vn_.append(vn)
             tim["pressure"] = tim.get("pressure", 0.0) + time.perf_counter() - t2
             uk, vk, pk = un_, vn_, p_new
+            p_pair = p_pair + num.relax_pressure * (pk - p_pair)
             for a in range(n):
                 with self._species(a, cs_old[a]):
                     p_load[a] = p_load[a] + num.relax_pressure * (
@@ -428,9 +471,52 @@ class FVMixture(FVSolver):
             self.us[a, 1:-1, :], self.vs[a, :, 1:-1] = uk[a], vk[a]
         self.ps = pk
         self._lams = lams
+        self._lam_joint = lam_joint
         self._sync()
         self._check_energy()
         return info
+
+    def _joint_friction(self, pred, pk, P, du, dv, c0u, c0v, cu, cv, m_u, m_v, p_load, p_pair,
+                        cs_old, lam0):
+        """Coulomb friction of all species as one QP (:mod:`femgran.fv.interspecies`), dry.
+
+        Returns the species' velocities with the friction impulses (pressure responses added
+        back), the impulses of both components and the QP iterations.
+        """
+        gr = self.grid
+        n = len(self.species)
+        resp = [self._pressure_response(a, pk[a], P, du[a], dv[a], c0u, c0v, cu, cv)
+                for a in range(n)]
+        out, lams, its = [], [], 0
+        for comp, links, masses, lam in (("u", gr.links_u(), m_u, lam0[0]),
+                                         ("v", gr.links_v(), m_v, lam0[1])):
+            k = 0 if comp == "u" else 1
+            vel = [pred[a][k] - resp[a][k] for a in range(n)]
+            bounds = []
+            for a in range(n):
+                with self._species(a, cs_old[a]):
+                    p_link = self._link_load(p_load[a], links)
+                    tan = self._link_tan(links)
+                finite = np.where(np.isinf(tan), 0.0, tan)
+                bounds.append(np.where(np.isinf(tan), np.inf,
+                                       self._h * finite * p_link * links.area))
+            pairs = pair_bounds(links, cs_old, p_pair, self._pairs, self._h)
+            minv = np.zeros((vel[0].size, n, n))
+            for a in range(n):
+                minv[:, a, a] = 1.0 / masses[a].ravel()
+            changes, res = joint_friction(
+                links.C, minv, list(range(n)), vel, bounds, pairs, x0=lam,
+                cache=self._fric_cache.setdefault(comp, {}),
+                grad_tol=FRICTION_TOL * self.num.tol_velocity)
+            if not res.converged:
+                raise SolverDiverged(
+                    f"friction projection of the species did not converge (KKT error"
+                    f" {res.kkt_error:.2e})", self.t, self.n, "friction")
+            its += res.iterations
+            out.append([vel[a] + changes[a].reshape(vel[a].shape) + resp[a][k]
+                        for a in range(n)])
+            lams.append(res.x)
+        return out[0], out[1], (lams[0], lams[1]), its
 
     def _pressure_response(self, a, p_a, P, du_a, dv_a, c0u, c0v, cu, cv):
         """Velocity change of species a per unit of the pressures: du (c0 ∂pα + cα ∂P) (2.38)."""

@@ -83,16 +83,42 @@ class KEpsilon:
             mu0: molecular viscosity μ0 (Pa s).
             dt: time step (s).
         """
+        u0, v0 = fluid_velocities
+        slip = slip_speed(np.stack(_cell_average(u0, v0), axis=-1),
+                          np.stack(_cell_average(*velocities), axis=-1))
+        kd = drag_function(c_old, 1.0 - c_old, slip, diameter, self.gamma0, mu0)
+        self._advance(c_old, fluid_velocities, drag_work([kd], [slip]), dt)
+
+    def step_species(self, cs_old, velocities, fluid_velocities, diameters, mu0, dt) -> None:
+        """(x) As :meth:`step` with N solid species: the drag work Σβ Kβ |u0 − uβ|² (2.45–2.46).
+
+        Args:
+            cs_old: the species' fractions at the start of the step, (N, nx, ny); the fluid's
+                is 1 − Σβ cβ.
+            velocities: the species' new face velocities (us, vs), (N, ...), walls included.
+            fluid_velocities: the fluid's new face velocities (u0, v0), walls included.
+            diameters: the N grain diameters dβ (m).
+            mu0: molecular viscosity μ0 (Pa s).
+            dt: time step (s).
+        """
+        c_old = cs_old.sum(0)
+        u0, v0 = fluid_velocities
+        fluid = np.stack(_cell_average(u0, v0), axis=-1)
+        ks, slips = [], []
+        for c_b, u_b, v_b, d_b in zip(cs_old, velocities[0], velocities[1], diameters):
+            slip = slip_speed(fluid, np.stack(_cell_average(u_b, v_b), axis=-1))
+            ks.append(drag_function(c_b, 1.0 - c_old, slip, d_b, self.gamma0, mu0))
+            slips.append(slip)
+        self._advance(c_old, fluid_velocities, drag_work(ks, slips), dt)
+
+    def _advance(self, c_old, fluid_velocities, work, dt) -> None:
+        """Advance k and ε by Δt, given the drag work W (W/m³) at the cell centres."""
         gr = self.grid
         cst = self.constants
         rho0 = (1.0 - c_old) * self.gamma0
         u0, v0 = fluid_velocities
         mu_t = self.eddy_viscosity(c_old)
         production = shear_production(mu_t, _cell_gradient(gr, u0, v0))
-        slip = slip_speed(np.stack(_cell_average(u0, v0), axis=-1),
-                          np.stack(_cell_average(*velocities), axis=-1))
-        kd = drag_function(c_old, 1.0 - c_old, slip, diameter, self.gamma0, mu0)
-        work = drag_work([kd], [slip])
         src_k = k_source(rho0, self.k, self.epsilon, production, work)
         src_e = epsilon_source(rho0, self.k, self.epsilon, production, work, cst)
         fu = self.gamma0 * (1.0 - gr.to_u(c_old)) * u0[1:-1, :] * gr.dy  # kg/s per m depth

@@ -98,9 +98,14 @@ def test_species_limits_reduce_to_the_monodisperse_and_binary_closures():
 
 
 def test_fv_check_supported_names_what_several_species_lack():
-    with pytest.raises(SceneError, match="physics.fluid"):
-        FVSolver(scenes.get("A1.4", ["numerics.fv.dx=0.025"]))  # k-epsilon
-    FVSolver(scenes.get("A1.4", ["numerics.fv.dx=0.025", "physics.fluid=buoyancy"]))
+    with pytest.raises(SceneError, match="physics.collisions"):
+        FVSolver(scenes.get("A1.4", ["numerics.fv.dx=0.025", "physics.collisions=true"]))
+    with pytest.raises(SceneError, match="numerics.fv.friction"):
+        FVSolver(scenes.get("A1.4", ["numerics.fv.dx=0.025",
+                                     "numerics.fv.friction=regularised"]))
+    for fluid in ("buoyancy", "laminar", "k-epsilon"):  # A1.4 as the thesis ran it: k–ε
+        sol = FVSolver(scenes.get("A1.4", ["numerics.fv.dx=0.025", f"physics.fluid={fluid}"]))
+        assert (sol.fluid is None) == (fluid == "buoyancy")
 
 
 def test_segregation_and_layering_diagnostics():
@@ -116,16 +121,108 @@ def test_segregation_and_layering_diagnostics():
     assert top_layer_thickness(large, small + large, 1.0, 0.6) == pytest.approx(0.0)
 
 
+def _windowed_front_speed(t, x, window=0.05):
+    """max (x_F(t + w) − x_F(t))/w over the samples: u_F at the resolution of a 0.05 s window."""
+    k = max(1, int(round(window / (t[1] - t[0]))))
+    return float(np.max((x[k:] - x[:-k]) / (t[k:] - t[:-k])))
+
+
 @pytest.mark.slow
 def test_kinetic_sieving_segregates_and_speeds_up_the_front():
-    """A1.4 dry at 2 cm: σ = 1.4 leaves the large grains on top, σ = 0 does not (figure 5.10)."""
+    """A1.4 (27 % fines, a = 2 as figure 5.10) in air with k–ε, as the thesis ran it, 2 cm,
+    to rest (0.7 s): σ = 1.4 leaves the large grains on top and a faster, longer front;
+    σ = 0 neither (figure 5.10).
+
+    Measured (2 cm, L = 1 m): segregation index at rest +0.0177 against −0.0089; u_F over
+    0.05 s windows 1.0445 against 1.0065 m/s (+3.8 %); x_F at rest 0.4528 against 0.4481 m.
+    u_F as differences over single 0.01 s samples is not a usable measure at 2 cm: its maximum
+    is the first slump of the column's corner through one cell (t = 0.02 s, 1.43 and 1.40 m/s).
+    """
     out = {}
     for sigma in (1.4, 0.0):
-        res = run(scenes.get("A1.4", ["physics.fluid=none", "numerics.fv.dx=0.02",
-                                      "geometry.length=1.0", "time.t_end=0.2",
+        res = run(scenes.get("A1.4", ["numerics.fv.dx=0.02", "geometry.length=1.0",
+                                      "initial.aspect_ratio=2", "time.t_end=0.7",
+                                      "time.output_interval=0.01",
                                       f"physics.sieving_sigma={sigma}"]), backend="fv")
         assert res.status == "completed", res.summary["message"]
+        assert res.summary["fluid"] == "k-epsilon"
         out[sigma] = res
-    seg = {k: r.series["segregation_index"] for k, r in out.items()}
-    assert seg[1.4][-1] > 0.01  # measured +0.018 at t = 0.2 s
-    assert abs(seg[0.0][-1]) < 1e-3  # measured 0.0000
+    seg = {k: r.series["segregation_index"][-1] for k, r in out.items()}
+    speed = {k: _windowed_front_speed(r.series["t"], r.series["x_front"])
+             for k, r in out.items()}
+    front = {k: r.series["x_front"][-1] for k, r in out.items()}
+    assert seg[1.4] > 0.01 and seg[0.0] < 0.0
+    assert speed[1.4] > 1.02 * speed[0.0]
+    assert front[1.4] > front[0.0] + 0.002
+
+
+def test_interaction_friction_brakes_relative_shear_only():
+    """The Coulomb part of 2.38 as bounded impulses on relative link velocities
+    (femgran.fv.interspecies): equal and opposite on the two species, so the momentum of every
+    dof pair is kept; with an ample bound the relative shear C (u2 − u1) is removed, with a
+    finite one the impulse is the bound; a relative motion without shear is not touched."""
+    from femgran.fv.grid import Grid
+    from femgran.fv.interspecies import joint_friction
+
+    gr = Grid.for_channel(0.06, 0.06, 0.02)
+    links = gr.links_u()  # 2 chains of 3 u dofs: bed, 2 inner links, lid
+    nd = links.C.shape[1]
+    m1, m2 = 1.0, 3.0
+    minv = np.zeros((nd, 2, 2))
+    minv[:, 0, 0], minv[:, 1, 1] = 1 / m1, 1 / m2
+    u1 = np.tile([0.0, 1.0, 2.0], 2)  # species 1 sheared
+    u2 = np.zeros(nd)  # species 2 at rest
+    zero = [np.zeros(links.C.shape[0])] * 2
+    inner = links.b >= 0
+    for bound, removed in ((1e6, True), (0.1, False)):
+        pairs = [(0, 1, np.where(inner, bound, 0.0))]
+        (d0, d1), res = joint_friction(links.C, minv, [0, 1], [u1, u2], zero, pairs)
+        assert res.converged
+        np.testing.assert_allclose(m1 * d0 + m2 * d1, 0.0, atol=1e-12)  # action = reaction
+        rel = links.C @ ((u2 + d1) - (u1 + d0))
+        if removed:
+            np.testing.assert_allclose(rel[inner], 0.0, atol=1e-9)
+        else:
+            np.testing.assert_allclose(np.abs(res.x[1][0][inner]), 0.1, rtol=1e-12)
+            assert np.all(np.abs(rel[inner]) > 0)
+    # uniform relative motion (percolation without relative shear): nothing to brake
+    pairs = [(0, 1, np.where(inner, 1e6, 0.0))]
+    (d0, d1), _ = joint_friction(links.C, minv, [0, 1], [np.ones(nd), u2], zero, pairs)
+    np.testing.assert_allclose(d0, 0.0, atol=1e-12)
+    np.testing.assert_allclose(d1, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("sigma", [1.4, 0.0])
+def test_kinetic_sieving_lets_the_fines_fall_through_held_large_grains(sigma):
+    """The mechanism of figure 5.10 (thesis §2.4.2): a dry binary layer (A1 sizes, X1 = 0.286)
+    dilated to Σ c = 0.95 c* lies between η c* and c* for σ = 1.4 (η = 0.865, eq. 2.53): the
+    large grains keep their contacts and are held (their limit η c* − c1, 2.52, is below c2),
+    the fines (c1 below their limit c* − c2) fall. With σ = 0 (η = 1) neither is packed and both
+    fall freely. The falling fines feel the large grains' pressure gradient through the normal
+    part of 2.38, −c0 ∇p1 − c1 ∇P: with p1 = 0 and the large grains at rest,
+    (c0 + c2) ∂p2/∂y = −c2 γ g, so the fines fall at a1 = −g c0/(c0 + c2), c0 = 1 − Σ c."""
+    s = scenes.get("A1.4", ["physics.fluid=none", "initial.kind=mixture",
+                            "initial.small_fraction=0.2857", "initial.concentration=0.95",
+                            "geometry.length=0.2", "initial.x0=0.2", "initial.h0=0.16",
+                            "geometry.height=0.2", "numerics.fv.dx=0.02",
+                            f"physics.sieving_sigma={sigma}", "boundary.solid_wall=free-slip"])
+    sol = FVSolver(s)
+    c1, c2 = sol.cs[:, 0, 0]
+    lim, c_mix, _ = species_limits(sol.cs[:, :1, :1], sol._diameters, 0.6, sigma)
+    assert c1 + c2 == pytest.approx(0.95 * c_mix[0, 0])
+    assert c1 < lim[0, 0, 0]  # the fines are not packed
+    assert (c2 > lim[1, 0, 0]) == (sigma > 0)  # the large grains are, with sieving only
+    for _ in range(4):  # 0.01 s
+        sol.step()
+    # 6–10 cm above the bed: the layer's interior, above the compaction front that rises from
+    # the bed (at Σc/(c* − Σc) = 19 times the fall speed for σ = 0) and below the top cells
+    core = (slice(1, -1), slice(3, 5))
+    v_small = 0.5 * (sol.vs[0, :, 1:] + sol.vs[0, :, :-1])[core]
+    v_large = 0.5 * (sol.vs[1, :, 1:] + sol.vs[1, :, :-1])[core]
+    c0 = 1.0 - c1 - c2
+    if sigma > 0:
+        assert np.abs(v_large).max() < 1e-6
+        np.testing.assert_allclose(v_small, -9.81 * c0 / (c0 + c2) * sol.t, rtol=1e-6)
+    else:
+        np.testing.assert_allclose(v_small, -9.81 * sol.t, rtol=1e-6)
+        np.testing.assert_allclose(v_large, -9.81 * sol.t, rtol=1e-6)

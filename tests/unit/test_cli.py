@@ -73,10 +73,11 @@ def test_show_prints_toml_that_reparses_into_the_same_scene(capsys):
     assert "# column x0 = 0.1 m, h0 = 0.3 m, a = 3; channel 1.5 m x 0.6 m" in header
     assert "# simulated species: small-0.2mm, large-3mm" in header
     # the title quotes the thesis's 27 %; the derived line gives the layered column's own value
-    # (22.9 %, see tests/unit/test_initial.py)
+    # (28.6 %: the small grains' share of the solid volume of the Fedors–Landel optimum layer,
+    # see tests/unit/test_initial.py)
     assert header[0].endswith("experiment 4 of table 3.3 (27 % small)")
     (line,) = [h for h in header if "initial % small" in h]
-    assert line == "# initial % small (table 3.3 definition) = 22.9 %"
+    assert line == "# initial % small (table 3.3 definition) = 28.6 %"
     assert float(re.search(r"= ([\d.]+) %", line).group(1)) == pytest.approx(
         percent_small(scene), abs=0.05
     )

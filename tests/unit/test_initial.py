@@ -22,6 +22,11 @@ C = 0.6  # loose packing of every packaged species
 RATIO_A = 0.2e-3 / 3e-3  # d1/d2 of sets A1, A2
 RATIO_B = 0.7e-3 / 3e-3  # d1/d2 of sets B1, B2
 FILL_A = (1.0 - math.sqrt(RATIO_A)) * C * (1.0 - C)  # eq. 2.54: small grains in the voids
+# the interstitial layer of the A columns: the Fedors–Landel optimum of eq. 2.50, X2 = 1/(2 − c)
+# at its packing c + FILL_A, so that Σ c lies on the mixture's packing c*(X2) (initial.py)
+OPT_A = C + FILL_A
+LAYER_LARGE_A = OPT_A / (2.0 - C)
+LAYER_SMALL_A = OPT_A * (1.0 - C) / (2.0 - C)
 EXPERIMENTS = tomllib.loads(
     resources.files("femgran.scenes").joinpath("experiments.toml").read_text()
 )
@@ -145,8 +150,9 @@ def test_split_fraction_two_identical_species_sum_to_the_monodisperse_field():
 
 def expected_layers(h1: float, h2: float, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """c1 (small) and c2 (large) at heights eta (units of h0) of a table-3.3 layered column."""
-    c2 = np.where(eta < h2, C, 0.0)
-    c1 = np.where(eta < min(h1, h2), FILL_A, 0.0)
+    filled = eta < min(h1, h2)
+    c2 = np.where(eta < h2, np.where(filled, LAYER_LARGE_A, C), 0.0)
+    c1 = np.where(filled, LAYER_SMALL_A, 0.0)
     c1 = np.where((eta > h2) & (eta < h1), C, c1)
     return c1, c2
 
@@ -169,7 +175,7 @@ def test_layered_columns_of_table_33(name):
         c1, c2 = initial_fractions(s, np.full_like(eta, xc), eta * s.h0)
         e1, e2 = expected_layers(ini.h1, ini.h2, eta)
         np.testing.assert_allclose(c1, e1, rtol=1e-14, atol=0)
-        np.testing.assert_array_equal(c2, e2)
+        np.testing.assert_allclose(c2, e2, rtol=1e-14, atol=0)
     # above and beside the column there are no grains of either size
     c1, c2 = initial_fractions(s, np.array([0.05, 0.11]), np.array([1.01 * s.h0, 0.5 * s.h0]))
     assert not c1.any() and not c2.any()
@@ -179,8 +185,9 @@ def test_layered_columns_of_table_33(name):
 def test_layered_solid_volume_of_each_species(name):
     s = scenes.get(name)
     h1, h2 = s.initial.h1, s.initial.h2
-    large = s.x0 * s.h0 * h2 * C
-    small = s.x0 * s.h0 * (min(h1, h2) * FILL_A + max(h1 - h2, 0.0) * C)
+    filled = min(h1, h2)
+    large = s.x0 * s.h0 * (filled * LAYER_LARGE_A + (h2 - filled) * C)
+    small = s.x0 * s.h0 * (filled * LAYER_SMALL_A + max(h1 - h2, 0.0) * C)
     x, y, area = sample_box(s, 5e-4)
     c1, c2 = initial_fractions(s, x, y)
     bound = 2.0 * (s.x0 + s.h0) * 5e-4 * C
@@ -200,18 +207,26 @@ def test_layer_of_zero_height_holds_no_grains_even_on_the_bed(name, bed_small, b
 
 
 @pytest.mark.parametrize("packing", [0.55, 0.6, 0.62])
-def test_interstitial_layer_sits_on_the_small_grain_packing_threshold(packing):
-    # The small grains fill the voids of the touching large grains exactly: eq. 2.54 must
-    # call them packed (its first branch for d1/d2 below the Apollonian ratio), and the layer
-    # holds the Fedors–Landel peak c*(X2 = 1/(2 − c)) = c + (1 − √(d1/d2)) c (1 − c).
+def test_interstitial_layer_is_the_fedors_landel_optimum_on_its_packing(packing):
+    # Where the small grains fill the voids of the large ones the layer has the composition
+    # X2 = 1/(2 − c) of the Fedors–Landel peak (eq. 2.50; "the small spheres fill all the
+    # voids", thesis §2.4.1) at that peak, c + (1 − √(d1/d2)) c (1 − c): Σ c is the mixture's
+    # packing c*(X2) of the layer's own composition (not above it, as large grains at c with
+    # the eq. 2.54 fill on top would be: 0.778 against c*(0.771) = 0.743 for c = 0.6), so both
+    # species are at their limits c_α* = c* − c_β (2.51).
     s = scenes.get(
         "A1.4", [f"species[0].packing={packing}", f"species[1].packing={packing}"]
     )
     c1, c2 = initial_fractions(s, np.array([0.05]), np.array([0.5 * s.h0]))
-    assert c2[0] == packing
-    assert c1[0] == pytest.approx((1.0 - math.sqrt(RATIO_A)) * packing * (1.0 - packing))
-    assert c1[0] + c2[0] == pytest.approx(fedors_landel(RATIO_A, 1.0 / (2.0 - packing), packing))
-    assert bool(small_packed(c1, c2, RATIO_A, packing)[0])
+    peak = packing + (1.0 - math.sqrt(RATIO_A)) * packing * (1.0 - packing)
+    assert c1[0] + c2[0] == pytest.approx(peak, rel=1e-14)
+    assert c2[0] / (c1[0] + c2[0]) == pytest.approx(1.0 / (2.0 - packing), rel=1e-14)
+    assert c1[0] + c2[0] == pytest.approx(
+        fedors_landel(RATIO_A, c2[0] / (c1[0] + c2[0]), packing), rel=1e-14)
+    c1_star, _ = species_packing_limits(c1, c2, RATIO_A, packing, sigma=0.0)
+    assert c1[0] == pytest.approx(c1_star[0], abs=1e-15)
+    assert c2[0] < packing  # the large grains do not touch: eq. 2.54's sifting branch is off
+    assert bool(small_packed(c1 + 1e-15, c2, RATIO_A, packing)[0])
 
 
 # -- homogeneous mixtures of the B sets (table 3.3) ---------------------------------------------
@@ -245,25 +260,54 @@ def test_mixtures_are_at_the_fedors_landel_packing(name):
 
 # -- "% small" of table 3.3 ---------------------------------------------------------------------
 #
-# percent_small = 100 (h0 x0)^-1 ∫∫ c1/(c1 + c2) dx dy. In the interstitial layer the small
-# grains' share is f = FILL/(FILL + c) = 0.17803/0.77803 = 0.22882 (d1/d2 = 0.2/3, c = 0.6), so a
-# layered column gives 100 [min(h1, h2) f + max(h1 − h2, 0)]. Against the thesis's values
-# (kept in experiments.toml; experimental estimates, not this integral):
+# percent_small = 100 ∫∫ c1 / ∫∫ (c1 + c2): the small grains' share of the column's solid volume.
+# Table 3.3's caption prints the area mean of c1/(c1 + c2) instead; for the homogeneous B columns
+# the two are the same, for the layered A columns only the volume share gives the table's values
+# from a layered column: with large grains at c = 0.6 and c1 = 0.222 in their interstices (the
+# experiment's "filling without forcing the large particles apart"), the volume shares are
+# 11.0/19.8/27.0/46.5/70.3 % (table: 11/20/27/47/70) and the area means 9.0/18.0/27.0/51.3/75.7 %.
+# That column is 5.6 % above the mixture's peak packing 0.778 (eq. 2.50), which the model cannot
+# start from; femgran's layer is the Fedors–Landel optimum on its packing (c2 = 0.5557,
+# c1 = 0.2223, X1 = (1 − c)/(2 − c) = 0.2857), whose volume shares are, exactly,
 #
 #   experiment   h1    h2    thesis   femgran (exact)   midpoint rule, n = 400 (femgran show)
 #   A.1          0     1       0        0.00              0.00
-#   A.2          1/3   1      11        7.63              7.61
-#   A.3          2/3   1      20       15.25             15.27
-#   A.4          1     1      27       22.88             22.88
-#   A.5          1     2/3    47       48.59             48.52
-#   A.6          1     1/3    70       74.29             74.36
+#   A.2          1/3   1      11       11.24             11.21
+#   A.3          2/3   1      20       20.62             20.64
+#   A.4          1     1      27       28.57             28.57
+#   A.5          1     2/3    47       48.45             48.40
+#   A.6          1     1/3    70       71.90             71.97
 #   A.7          1     0     100      100.00            100.00
 #   B.1–B.4      X1 = 0.25, 0.50, 0.75, 1: 25, 50, 75, 100 in both.
+#
+# (The previous construction, large grains at c with c1 = FILL_A and the area mean, gave
+# 7.6/15.3/22.9/48.6/74.3 %.)
 
 
 def model_percent_small(h1: float, h2: float) -> float:
-    f = FILL_A / (FILL_A + C)
-    return 100.0 * (min(h1, h2) * f + max(h1 - h2, 0.0))
+    filled = min(h1, h2)
+    small = filled * LAYER_SMALL_A + max(h1 - h2, 0.0) * C
+    large = filled * LAYER_LARGE_A + (h2 - filled) * C
+    return 100.0 * small / (small + large)
+
+
+def test_percent_small_definition_reproduces_table_33_from_the_experiments_column():
+    # the thesis's own column (large grains at c, c1 = 0.222 in the voids: X1 = 0.27 where
+    # filled) has table 3.3's values as its volume shares, not as its area means
+    c1_l, c2_l = 0.27 / 0.73 * C, C
+    vol, area = [], []
+    for n in range(2, 7):
+        exp = EXPERIMENTS["A"][str(n)]
+        h1, h2 = exp["h1"], exp["h2"]
+        filled = min(h1, h2)
+        small = filled * c1_l + max(h1 - h2, 0.0) * C
+        large = filled * c2_l + (h2 - filled) * C
+        vol.append(100 * small / (small + large))
+        area.append(100 * (filled * c1_l / (c1_l + c2_l) + max(h1 - h2, 0.0)))
+        thesis = exp["percent_small"]
+        assert round(vol[-1]) == thesis, n
+    assert max(abs(a - EXPERIMENTS["A"][str(n)]["percent_small"])
+               for a, n in zip(area, range(2, 7))) > 4.0
 
 
 @pytest.mark.parametrize("base", ["A1", "A2"])
@@ -282,9 +326,10 @@ def test_percent_small_of_the_a_sets(base):
         thesis.append(exp["percent_small"])
     assert got[0] == 0.0 and got[-1] == 100.0
     assert all(a < b for a, b in zip(got, got[1:]))
-    np.testing.assert_allclose(got, thesis, atol=6.0)
+    # within 2 points of table 3.3 (largest: A.6, 71.97 against 70; A.4, 28.57 against 27)
+    np.testing.assert_allclose(got, thesis, atol=2.0)
     np.testing.assert_allclose(
-        got, [0.0, 7.6, 15.3, 22.9, 48.5, 74.4, 100.0], atol=0.05
+        got, [0.0, 11.2, 20.6, 28.6, 48.4, 72.0, 100.0], atol=0.05
     )  # what `femgran show` prints, to its one decimal
 
 
