@@ -654,16 +654,30 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
     return front
 
 
+def _approximations(rows: list[dict], key: str, backend: str) -> list[dict]:
+    """Completed runs of ``backend`` with a ``key`` error that approximate their reference.
+
+    Left out: a run that is its own reference (error exactly 0) and a run of the same method at
+    the reference's h and Δt on another number of ranks (the same discretisation, round-off
+    from it).
+    """
+    def disc(r):
+        return r.get("method"), r.get("h"), r.get("dt")
+
+    refs = {disc(r) for r in rows if _num(r.get(key)) == 0 and r.get("h") is not None}
+    return [r for r in rows if r["backend"] == backend and r["status"] == "completed"
+            and _num(r[key]) is not None and _num(r[key]) > 0 and disc(r) not in refs]
+
+
 def fastest_within(rows: list[dict], tol: float = ACCURACY, key: str = "err_front_self"
                    ) -> dict[str, dict | None]:
     """Per backend, the fastest completed run whose ``key`` error is <= ``tol`` (h0 units).
 
-    A run that is its own reference (error exactly 0) does not count.
+    Only runs that approximate their reference count (:func:`_approximations`).
     """
     out: dict[str, dict | None] = {}
     for backend in sorted({r["backend"] for r in rows}):
-        ok = [r for r in rows if r["backend"] == backend and r["status"] == "completed"
-              and _num(r[key]) is not None and 0 < _num(r[key]) <= tol]
+        ok = [r for r in _approximations(rows, key, backend) if _num(r[key]) <= tol]
         out[backend] = min(ok, key=lambda r: r["wall_time_s"]) if ok else None
     return out
 
@@ -983,8 +997,7 @@ def accuracy_table(rows: list[dict], tol: float = ACCURACY) -> str:
                       ("err_front_fv", "the finest FV run")):
         for backend, r in fastest_within(rows, tol, key).items():
             if r is None:  # say how close the most accurate run came
-                done = [x for x in rows if x["backend"] == backend
-                        and x["status"] == "completed" and _num(x[key])]
+                done = _approximations(rows, key, backend)
                 if not done:
                     lines.append(f"| {backend} | {what} | none reaches it | | | | | |")
                     continue

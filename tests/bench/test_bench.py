@@ -109,6 +109,18 @@ def test_pareto_front_and_fastest_within():
     ]
     best = bench.fastest_within(rows, 0.02, "e")
     assert best["fv"]["wall_time_s"] == 3.0 and best["fem"] is None
+    # the reference's own discretisation on 2 ranks (round-off from it) is no approximation
+    fem = [
+        {"backend": "fem", "method": "m", "h": 0.005, "dt": 0.0025, "status": "completed",
+         "wall_time_s": 100.0, "e": 0.0},
+        {"backend": "fem", "method": "m", "h": 0.005, "dt": 0.0025, "status": "completed",
+         "wall_time_s": 200.0, "e": 5e-16},
+        {"backend": "fem", "method": "m", "h": 0.01, "dt": 0.0025, "status": "completed",
+         "wall_time_s": 20.0, "e": 0.5},
+    ]
+    assert bench.fastest_within(fem, 0.02, "e")["fem"] is None
+    fem[2]["e"] = 0.01
+    assert bench.fastest_within(fem, 0.02, "e")["fem"]["wall_time_s"] == 20.0
 
 
 @pytest.mark.parametrize(
