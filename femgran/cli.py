@@ -160,6 +160,14 @@ def cmd_demo(args) -> int:
         _say("femgran demo: the fv backend is serial; under mpiexec use --backend fem or"
              " --initial-only", file=sys.stderr)
         return 2
+    if not args.initial_only:  # refuse what the backend does not model before writing anything
+        import importlib
+
+        if args.backend not in ("fv", "fem"):
+            _say(f"femgran demo: --backend must be fv or fem, got {args.backend!r}",
+                 file=sys.stderr)
+            return 2
+        importlib.import_module(f"femgran.{args.backend}.solver").check_supported(s)
     paths = initial_state(s, out)
     _say(describe_scene(s))
     for label, p in paths.items():

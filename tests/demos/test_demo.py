@@ -231,3 +231,13 @@ def test_demo_refuses_the_serial_fv_backend_under_mpi(tmp_path):
     assert done.returncode == 2
     assert "the fv backend is serial" in done.stderr
     assert not (tmp_path / "d").exists()  # refused before anything is written
+
+
+def test_demo_refuses_what_the_backend_does_not_model_before_writing(tmp_path):
+    out = tmp_path / "d"
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = main(["demo", "--backend", "fem", "--out", str(out)])  # set1 has collisions
+    assert code == 2
+    assert "physics.collisions" in err.getvalue()
+    assert not out.exists()
