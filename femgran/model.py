@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from femgran.closures import scales
 from femgran.scene import Scene
 
-__all__ = ["Term", "active_terms", "groups", "Advice", "advise"]
+__all__ = ["Term", "active_terms", "groups", "Advice", "advise", "mixture_errors"]
 
 
 @dataclass(frozen=True)
@@ -149,3 +149,26 @@ def advise(scene: Scene) -> Advice:
     if not math.isfinite(st):
         reasons.append("warning: a Stokes number is not finite; check the fluid viscosity")
     return Advice(fluid, collisions, coulomb, tuple(reasons))
+
+
+def mixture_errors(species) -> list[str]:
+    """What the packing closures of binary mixtures (thesis 2.50–2.54) cannot describe.
+
+    Both backends refuse these before any mesh is built: several species need one loose packing
+    c, and species of different sizes must be two (a binary mixture).
+
+    Args:
+        species: the simulated species (:func:`femgran.initial.effective_species`).
+
+    Returns:
+        Path-named messages, empty when the mixture can be modelled.
+    """
+    errors = []
+    if len({sp.packing for sp in species}) != 1:
+        errors.append("species: the packing closures (2.50-2.54) need one loose packing c for"
+                      f" all species, got {[sp.packing for sp in species]}")
+    sizes = len({sp.diameter for sp in species})
+    if sizes > 1 and len(species) != 2:
+        errors.append(f"species: species of different sizes are modelled as binary mixtures"
+                      f" (2.50-2.54); got {len(species)} species of {sizes} sizes")
+    return errors

@@ -78,6 +78,7 @@ from femgran.fv.solver import (
 )
 from femgran.initial import effective_species, initial_fractions
 from femgran.meshing import channel_spec, structured_counts
+from femgran.model import mixture_errors
 from femgran.scene import Scene, SceneError
 
 __all__ = ["FEMSolver", "check_supported", "viscous_rheology", "SUBSTEPS", "TOL_VELOCITY",
@@ -213,14 +214,7 @@ def _species_errors(scene: Scene, species) -> list[str]:
             " the fem backend; use --set physics.coulomb=thesis --set"
             " numerics.fem.friction=projection"
         )
-    if len({sp.packing for sp in species}) != 1:
-        errors.append("species: the packing closures (2.50-2.54) need one loose packing c for"
-                      f" all species, got {[sp.packing for sp in species]}")
-    if len({sp.diameter for sp in species}) > 1 and len(species) != 2:
-        errors.append(f"species: species of different sizes are modelled as binary mixtures"
-                      f" (2.50-2.54); got {len(species)} species of"
-                      f" {len({sp.diameter for sp in species})} sizes")
-    return errors
+    return errors + mixture_errors(species)
 
 
 def viscous_rheology(scene: Scene) -> bool:

@@ -49,6 +49,7 @@ import scipy.sparse.linalg as spla
 from femgran.fv.grid import Grid, Links
 from femgran.fv.lcp import solve_box_qp
 from femgran.initial import effective_species, initial_fractions
+from femgran.model import mixture_errors
 from femgran.scene import Scene, SceneError
 
 __all__ = ["FVSolver", "StepInfo", "SolverDiverged", "check_supported"]
@@ -142,14 +143,7 @@ def _species_errors(scene: Scene, species) -> list[str]:
                       " use --set physics.collisions=false with several species")
     if scene.numerics.fv.friction != "projection":
         errors.append("numerics.fv.friction: several species need the projection friction")
-    if len({sp.packing for sp in species}) != 1:
-        errors.append("species: the packing closures (2.50-2.54) need one loose packing c for"
-                      f" all species, got {[sp.packing for sp in species]}")
-    if len({sp.diameter for sp in species}) > 1 and len(species) != 2:
-        errors.append(f"species: species of different sizes are modelled as binary mixtures"
-                      f" (2.50-2.54); got {len(species)} species of"
-                      f" {len({sp.diameter for sp in species})} sizes")
-    return errors
+    return errors + mixture_errors(species)
 
 
 class FVSolver:
@@ -328,8 +322,16 @@ class FVSolver:
             self._scale = self.mass0 * abs(self.weight_gy) * self.scene.h0 + self.kinetic_energy()
         return self._advance(self.dt, 0)
 
+    def _save(self):
+        """The state a step changes, to redo it as two half steps (Courant halving)."""
+        return (self.c, self.u.copy(), self.v.copy(), self.p, self._lam, self.t, self.n)
+
+    def _restore(self, state) -> None:
+        """Go back to a state from :meth:`_save`."""
+        self.c, self.u, self.v, self.p, self._lam, self.t, self.n = state
+
     def _advance(self, dt: float, level: int) -> StepInfo:
-        state = (self.c, self.u.copy(), self.v.copy(), self.p, self._lam, self.t, self.n)
+        state = self._save()
         fluid_state = self.fluid.save() if self.fluid is not None else None
         try:
             if self.fluid is not None:
@@ -340,7 +342,7 @@ class FVSolver:
                 raise SolverDiverged(
                     f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
                     self.t, self.n, "c", _where(self.grid, exc.cell)) from None
-            self.c, self.u, self.v, self.p, self._lam, self.t, self.n = state
+            self._restore(state)
             if self.fluid is not None:
                 self.fluid.restore(fluid_state)
             first = self._advance(0.5 * dt, level + 1)

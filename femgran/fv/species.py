@@ -299,38 +299,14 @@ class FVMixture(FVSolver):
         return out
 
     # ------------------------------------------------------------------------------------------
-    def _advance(self, dt: float, level: int) -> StepInfo:
-        state = (self.cs, self.us.copy(), self.vs.copy(), self.ps, list(self._lams), self.t,
-                 self.n)
-        fluid_state = self.fluid.save() if self.fluid is not None else None
-        try:
-            if self.fluid is not None:
-                return self.fluid.step(self, dt)
-            return self._step(dt)
-        except _CourantExceeded as exc:
-            if level >= self.num.max_halvings:
-                raise SolverDiverged(
-                    f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
-                    self.t, self.n, "c", _where(self.grid, exc.cell)) from None
-            self.cs, self.us, self.vs, self.ps, self._lams, self.t, self.n = state
-            if self.fluid is not None:
-                self.fluid.restore(fluid_state)
-            self._sync()
-            first = self._advance(0.5 * dt, level + 1)
-            n = self.n
-            second = self._advance(0.5 * dt, level + 1)
-            self.n = n
-            return StepInfo(
-                iterations=first.iterations + second.iterations,
-                converged=first.converged and second.converged,
-                velocity_change=max(first.velocity_change, second.velocity_change),
-                lcp_iterations=first.lcp_iterations + second.lcp_iterations,
-                friction_iterations=first.friction_iterations + second.friction_iterations,
-                timings={k: first.timings.get(k, 0) + second.timings.get(k, 0)
-                         for k in set(first.timings) | set(second.timings)},
-                substeps=first.substeps + second.substeps,
-                frozen_faces=first.frozen_faces + second.frozen_faces,
-            )
+    def _save(self):
+        """Every species' state (the mixture totals follow from it, :meth:`_sync`)."""
+        return (self.cs, self.us.copy(), self.vs.copy(), self.ps, list(self._lams), self.t,
+                self.n)
+
+    def _restore(self, state) -> None:
+        self.cs, self.us, self.vs, self.ps, self._lams, self.t, self.n = state
+        self._sync()
 
     def _step(self, dt: float) -> StepInfo:
         gr, num = self.grid, self.num
@@ -527,14 +503,19 @@ class FVMixture(FVSolver):
         gv_p = (gr.grad_v() @ P.ravel()).reshape(dv_a.shape)
         return (du_a * (c0u * gu_a + cu[a] * gu_p), dv_a * (c0v * gv_a + cv[a] * gv_p))
 
-    def _pressure_lcp_species(self, hat_u, hat_v, du, dv, uk, vk, pk, c0u, c0v, cu, cv):
-        """The joint packing switch of all species (module docstring), one sparse LCP."""
+    def _arrival_shares(self, uk, vk):
+        """Arrival shares Xα and held deficits Xα δα / c of the packing LCP.
+
+        Xα is the species' share of the solids that will be in each cell: its content plus its
+        inflow with the current iterate (a cell filled from upstream gets the donors' share).
+
+        Returns:
+            (shares Xα, deficits Xα δα / c), each of shape (N, nx, ny).
+        """
         gr = self.grid
+        cs, cref = self.cs, self.c_star
         n = len(self.species)
-        cs, cref, dt, vol = self.cs, self.c_star, self._h, gr.cell_volume
         lim, _, _ = species_limits(cs, self._diameters, cref, self._sigma)
-        # the species' share of the solids that will be in each cell: its content plus its
-        # inflow with the current iterate (a cell filled from upstream gets the donors' share)
         arrive = np.empty_like(cs)
         for a in range(n):
             fu = uk[a] * gr.upwind_u(cs[a], uk[a])
@@ -544,10 +525,17 @@ class FVMixture(FVSolver):
             inflow[:-1, :] += np.maximum(-fu, 0) * gr.dy
             inflow[:, 1:] += np.maximum(fv, 0) * gr.dx
             inflow[:, :-1] += np.maximum(-fv, 0) * gr.dx
-            arrive[a] = cs[a] + dt / vol * inflow
+            arrive[a] = cs[a] + self._h / gr.cell_volume * inflow
         tot = arrive.sum(0)
         share = np.where(tot > 0, arrive / np.where(tot > 0, tot, 1.0), 1.0 / n)
-        deficit = share * _held_deficit(lim, cs) / cref
+        return share, share * _held_deficit(lim, cs) / cref
+
+    def _pressure_lcp_species(self, hat_u, hat_v, du, dv, uk, vk, pk, c0u, c0v, cu, cv):
+        """The joint packing switch of all species (module docstring), one sparse LCP."""
+        gr = self.grid
+        n = len(self.species)
+        cs, cref, dt, vol = self.cs, self.c_star, self._h, gr.cell_volume
+        share, deficit = self._arrival_shares(uk, vk)
         Gu, Gv = gr.grad_u(), gr.grad_v()
         (Du_lo, Du_hi), (Dv_lo, Dv_hi) = gr.div_u_sides(), gr.div_v_sides()
         blocks = [[None] * n for _ in range(n)]

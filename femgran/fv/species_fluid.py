@@ -405,7 +405,7 @@ class MixtureFluid(FluidPhase):
         every velocity u_k = û_k − Σ_j R[k, j] ∇p_j with the per-face response R.
         """
         from femgran.fv.solver import PACKED, PACKING_TOL, SolverDiverged
-        from femgran.fv.species import _held_deficit, _species_weights, species_limits
+        from femgran.fv.species import _species_weights
 
         gr = s.grid
         n = len(s.species)
@@ -413,20 +413,7 @@ class MixtureFluid(FluidPhase):
         hu, hv, hw, hz = hat
         cs, cref, dt, vol = s.cs, s.c_star, s._h, gr.cell_volume
         ncell = gr.n_cells
-        lim, _, _ = species_limits(cs, s._diameters, cref, s._sigma)
-        arrive = np.empty_like(cs)
-        for a in range(n):
-            flu = uk[a] * gr.upwind_u(cs[a], uk[a])
-            flv = vk[a] * gr.upwind_v(cs[a], vk[a])
-            inflow = np.zeros(cs.shape[1:])
-            inflow[1:, :] += np.maximum(flu, 0) * gr.dy
-            inflow[:-1, :] += np.maximum(-flu, 0) * gr.dy
-            inflow[:, 1:] += np.maximum(flv, 0) * gr.dx
-            inflow[:, :-1] += np.maximum(-flv, 0) * gr.dx
-            arrive[a] = cs[a] + dt / vol * inflow
-        tot = arrive.sum(0)
-        share = np.where(tot > 0, arrive / np.where(tot > 0, tot, 1.0), 1.0 / n)
-        deficit = share * _held_deficit(lim, cs) / cref
+        share, deficit = s._arrival_shares(uk, vk)
         packed = np.array([(deficit[a] <= (1.0 - PACKED) * share[a]) for a in range(n)])
         fcu, fcv = faces_c
         faces = self._faces(gr)
