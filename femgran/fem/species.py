@@ -304,8 +304,16 @@ class FEMMixture(FEMSolver):
         self._energy_scale = weight * self.scene.h0 + self._ke0
 
     def set_fractions(self, fraction) -> None:
-        """Not offered for several species (a scene's initial state only)."""
-        raise NotImplementedError("set_fractions: one species only")
+        """Replace every species' volume fraction by ``fraction(x, y)`` at the cell centres.
+
+        ``fraction`` returns one row per species (shape (N, points)); the facet sides, the
+        mixture totals and the mass and energy references of the checks are taken anew.
+        """
+        for a, c in enumerate(self.cs):
+            c.interpolate(lambda x, a=a: np.asarray(fraction(x[0], x[1]), dtype=float)[a])
+        self._sides = [self._sides_of(c) for c in self.cs]
+        self._sync()
+        self._reference_state()
 
     def _sides_of(self, c) -> tuple[np.ndarray, np.ndarray]:
         """Fractions of a DQ0 field in the cells each facet's positive direction leaves/enters."""

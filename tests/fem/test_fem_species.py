@@ -144,3 +144,17 @@ def test_binary_run_on_two_ranks_gives_the_serial_answer(tmp_path):
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-v"]))
+
+
+def test_set_fractions_replaces_every_species_and_the_references():
+    sol = FEMSolver(scenes.get("B1.1", BINARY))
+    length, height = sol.scene.geometry.length, sol.scene.geometry.height
+    # a layer 0.1 m deep over the whole bed: 0.2 small under 0.4 large grains
+    sol.set_fractions(lambda x, y: np.stack([np.where(y < 0.1, 0.2, 0.0),
+                                             np.where(y < 0.1, 0.4, 0.0)]))
+    expected = [g * c * length * 0.1 for g, c in zip((sp.density for sp in sol.species),
+                                                       (0.2, 0.4))]
+    assert sol.masses() == pytest.approx(expected, rel=1e-12)
+    assert sol.c.x.array.max() == pytest.approx(0.6) and height > 0.1
+    info = sol.step()  # the references are the new state's: no mass drift flagged
+    assert info is not None and sol.masses() == pytest.approx(expected, rel=1e-12)
