@@ -216,17 +216,9 @@ def small_packed(
     Returns:
         The "packed" condition (boolean array for NumPy, UFL condition for UFL).
     """
-    c = loose_packing
-    c_star = mixture_packing(
-        size_ratio, large_fraction(c_small, c_large, xp=xp), loose_packing, xp=xp
-    )
-    mixture_full = xp.ge(c_small, c_star - c_large)
-    voids_full = xp.and_(xp.ge(c_large, c), xp.ge(c_small, interstitial_fill(size_ratio, c, xp=xp)))
-    sifting = xp.or_(voids_full, xp.and_(xp.lt(c_large, c), mixture_full))
-    return xp.or_(
-        xp.and_(xp.ge(size_ratio, sifting_ratio), mixture_full),
-        xp.and_(xp.lt(size_ratio, sifting_ratio), sifting),
-    )
+    limit = small_packing_limit(c_small, c_large, size_ratio, loose_packing, xp,
+                                sifting_ratio=sifting_ratio)
+    return xp.ge(c_small, limit)
 
 
 def large_packed(
