@@ -187,7 +187,7 @@ def make_spec(method: Method | str, h: float, dt: float, ranks: int = 1,
     """A run of ``method`` at cell size ``h`` (m) and time step ``dt`` (s).
 
     ``params`` may give ``sign_width`` (the method's regularisation width: m/s for FV, 1/s for
-    FEM), ``viscosity_floor`` (FEM η_min, Pa s) and ``max_halvings`` (FV Courant halvings).
+    FEM), ``viscosity_floor`` (FEM η_min, Pa s) and ``max_halvings`` (Courant halvings).
     """
     m = _method(method) if isinstance(method, str) else method
     key = "dx" if m.backend == "fv" else "h"
@@ -200,7 +200,7 @@ def make_spec(method: Method | str, h: float, dt: float, ranks: int = 1,
         elif name == "viscosity_floor":
             ov.append(f"numerics.fem.viscosity_floor={value!r}")
         elif name == "max_halvings":
-            ov.append(f"numerics.fv.max_halvings={int(value)}")
+            ov.append(f"numerics.{m.backend}.max_halvings={int(value)}")
         else:
             raise ValueError(f"bench: unknown run parameter {name!r}")
     return RunSpec(m.label, m.backend, tuple(ov), ranks, h, dt, dict(params))
@@ -256,10 +256,10 @@ def stability_specs(quick: bool = False) -> list[RunSpec]:
     50 ms (quick: 2.5, 10 and 50 ms) at h = 2 and 1 cm, with output every 50 ms
     (:data:`STABILITY_DEFAULTS`, since Δt may not exceed the output interval); per
     method: the FV with and without its stabilisation (Courant halvings 6 / 0); the FV
-    regularised sign at two widths (quick: one, at 2 cm only); the FEM thesis form (it has no
-    stabilisation option: the declared PSPG pair is refused, and shown once); the FEM tensor
-    form at two widths and in the inviscid limit (viscosity floor η_min = 0 instead of the
-    grain-scale floor).
+    regularised sign at two widths (quick: one, at 2 cm only); the FEM thesis form with and
+    without its Courant halvings (the declared PSPG pair is refused, and shown once); the FEM
+    tensor form at two widths and in the inviscid limit (viscosity floor η_min = 0 instead of
+    the grain-scale floor).
     """
     levels = (0.02, 0.01)
     dts = (2.5e-3, 1.0e-2, 5.0e-2) if quick else (1.25e-3, 2.5e-3, 5.0e-3, 1.0e-2, 2.0e-2,
@@ -273,7 +273,8 @@ def stability_specs(quick: bool = False) -> list[RunSpec]:
                 specs.append(make_spec("fv regularised", h, dt, sign_width=1.0e-3))
             if not quick:
                 specs.append(make_spec("fv regularised", h, dt, sign_width=1.0e-1))
-            specs.append(make_spec("fem rt0-dg0 thesis projection", h, dt))
+            specs.append(make_spec("fem rt0-dg0 thesis projection", h, dt, max_halvings=6))
+            specs.append(make_spec("fem rt0-dg0 thesis projection", h, dt, max_halvings=0))
             specs.append(make_spec("fem rt0-dg0 tensor regularised", h, dt, sign_width=1.0e-3))
             if not quick:
                 specs.append(make_spec("fem rt0-dg0 tensor regularised", h, dt,

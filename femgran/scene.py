@@ -199,6 +199,9 @@ class NumericsFEM:
         None, ge=0, unit="Pa s", doc="η_min (default grain scale ρ √g d^1.5)"
     )
     viscosity_cap: float = rule(1.0e5, gt=0, unit="Pa s", doc="η_max")
+    max_halvings: int = rule(
+        6, ge=0, le=12, doc="halvings of a step whose transport Courant number exceeds 1"
+    )
     petsc_options: dict[str, Any] = rule(factory=dict, doc="PETSc options per sub-step prefix")
 
 

@@ -265,7 +265,7 @@ class FluidPhase:
         c0, c1, c2, c3 = self.coef
         self.f_joint = fem.form(((k(c0) * j0 + k(c1) * j1) * rows_mix
                                  + (k(c2) * j0 + k(c3) * j1) * rows_pack) * m.dS)
-        room = (s.c_star - s.c) / (s.c_star * s.dt)
+        room = (s.c_star - s.c) / (s.c_star * s._dt_c)
         self.f_joint_rhs = fem.form(
             sc * room * T[1] * m.dx
             + ufl.dot(self.w_mix("+"), n("+")) * rows_mix * m.dS
@@ -526,6 +526,8 @@ class FluidPhase:
         old = (s.c.x.array.copy(), s.u.x.array.copy(), s.p.x.array.copy(), sides, s._lam,
                self.save())
         uk = np.where(cbar > EMPTY * s.c_star, uk, 0.0)
+        if check:  # Courant halving (FEMSolver.step); not in the discarded initial steps
+            s._courant(uk, old[0])
         faces = self._donor(sides, uk, frozen)
         outflow = self._outflow(faces * uk)
         s.c.x.array[:nq] = s.c.x.array[:nq] - dt * outflow / s.vol.x.array[:nq]

@@ -75,6 +75,7 @@ from femgran.fv.solver import (
     PACKING_TOL,
     SolverDiverged,
     StepInfo,
+    _CourantExceeded,
 )
 from femgran.initial import effective_species, initial_fractions
 from femgran.meshing import channel_spec, structured_counts
@@ -343,6 +344,8 @@ class FEMSolver:
         self.x_centre.interpolate(lambda x: x[:2])
         self.vol = fem.Function(Q)  # |K| (m^2)
         self.scale = fem.Function(Q)  # Δt/|K|: LCP rows in fractions of c* per step
+        self._dt_c = fem.Constant(self.mesh, PETSc.ScalarType(self.dt))  # Δt in the forms
+        self._u_out = fem.Function(V)  # the velocity the transport uses (Courant number)
         self.c.interpolate(lambda x: initial_fractions(self.scene, x[0], x[1])[0])
         self._work_v = fem.Function(V)
         self._p_work = fem.Function(Q)
@@ -375,11 +378,12 @@ class FEMSolver:
         self.f_momentum = fem.form(terms.momentum_transport(
             uu, v, self.g_centre, self.g_vertex, self.x_centre, n, m))
         weights = terms.side_weights(c, self.u_k, n, self.c_star, PACKED)
-        room = (self.c_star - c) / (self.c_star * self.dt)
+        room = (self.c_star - c) / (self.c_star * self._dt_c)
         self.f_packing = fem.form(terms.packing_operator(pp, q, self.D, weights, self.scale, n, m))
         self.f_packing_rhs = fem.form(
             terms.packing_rhs(self.u_hat, q, weights, room, self.scale, n, m))
         self.f_outflow = fem.form(terms.donor_outflow(c, self.u, q, n, m))
+        self.f_out_rate = fem.form(terms.outflow_rate(self._u_out, q, n, m))
         self.f_divergence = fem.form(ufl.div(uu) * q * m.dx)
         self.f_volume = fem.form(q * m.dx)
         self.f_mass = fem.form(self.gamma * c * m.dx)
@@ -612,7 +616,73 @@ class FEMSolver:
 
     # ------------------------------------------------------------------------------------------
     def step(self) -> StepInfo:
-        """Advance one time step; raises :class:`SolverDiverged` on failure."""
+        """Advance one time step Δt; raises :class:`SolverDiverged` on failure.
+
+        When the corrected velocities would take more from a cell than it holds (outflow
+        Courant number above 1, which would make c negative), the step is redone as two half
+        steps, recursively ``numerics.fem.max_halvings`` times, as the FV backend does (0:
+        never; the run then stops with the Courant number in the message).
+        """
+        if self.fluid is not None and not self.fluid._initialised:
+            self.fluid._initialise_pressures()  # before any state is saved for a redo
+        base = self.dt
+        try:
+            return self._advance(base, 0)
+        finally:
+            self._set_dt(base)
+
+    def _advance(self, dt: float, level: int) -> StepInfo:
+        self._set_dt(dt)
+        state = self._save()
+        try:
+            return self._single_step()
+        except _CourantExceeded as exc:
+            if level >= self.scene.numerics.fem.max_halvings:
+                raise SolverDiverged(
+                    f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
+                    self.t, self.n, "c", exc.cell) from None
+            self._restore(state)
+            first = self._advance(0.5 * dt, level + 1)
+            n = self.n
+            second = self._advance(0.5 * dt, level + 1)
+            self.n = n  # one step of the caller's Δt
+            return first.then(second)
+
+    def _set_dt(self, dt: float) -> None:
+        """Δt of the next (sub)step, in the solver and in its compiled forms."""
+        self.dt = dt
+        self._dt_c.value = dt
+        self.scale.x.array[:] = dt / self.vol.x.array
+
+    def _save(self):
+        """The state a step changes, to redo it as two half steps (Courant halving)."""
+        fluid = self.fluid.save() if self.fluid is not None else None
+        return (self.c.x.array.copy(), self.u.x.array.copy(), self.p.x.array.copy(),
+                self._c_sides, self._lam, self.t, self.n, fluid)
+
+    def _restore(self, state) -> None:
+        """Go back to a state from :meth:`_save`."""
+        c, u, p, self._c_sides, self._lam, self.t, self.n, fluid = state
+        self.c.x.array[:], self.u.x.array[:], self.p.x.array[:] = c, u, p
+        if fluid is not None:
+            self.fluid.restore(fluid)
+
+    def _courant(self, U: np.ndarray, c_old: np.ndarray) -> None:
+        """Raise :class:`_CourantExceeded` where the transport would empty a cell too fast.
+
+        That is, where the facet velocities ``U`` (local array) would take more than a cell
+        holds in one step: outflow Courant number above 1.
+        """
+        self._u_out.x.array[:] = U
+        rate = self._assemble(self.f_out_rate)[: self._nq]
+        courant = np.where(c_old[: self._nq] > 0, self.dt * rate / self.vol.x.array[: self._nq],
+                           0.0)
+        worst = self._max(courant, initial=0.0)
+        if worst > 1.0 + 1e-9:
+            raise _CourantExceeded(worst, self._where(courant, np.argmax))
+
+    def _single_step(self) -> StepInfo:
+        """One step of the current Δt (:meth:`step` halves it where the transport needs)."""
         if self.fluid is not None:  # both phases: femgran.fem.fluid
             return self.fluid.step()
         info = StepInfo()
@@ -684,6 +754,7 @@ class FEMSolver:
         # massless velocities grow without bound; a facet with material on one side keeps its
         # velocity (the upper half of a falling top cell moves with it), as in the FV scheme
         self.u.x.array[:] = np.where(0.5 * (sides[0] + sides[1]) > EMPTY * self.c_star, uk, 0.0)
+        self._courant(self.u.x.array, old[0])
         self.p.x.array[: self._nq] = pk
         self.p.x.scatter_forward()
         outflow = self._assemble(self.f_outflow)

@@ -326,8 +326,23 @@ class FEMMixture(FEMSolver):
         return out[0], out[1]
 
     # ------------------------------------------------------------------------------------------
-    def step(self) -> StepInfo:
-        """Advance one time step; raises :class:`SolverDiverged` on failure."""
+    def _save(self):
+        """The state a step changes (Courant halving, :meth:`FEMSolver.step`)."""
+        return ([c.x.array.copy() for c in self.cs], [u.x.array.copy() for u in self.us],
+                self.p_species.x.array.copy(), self._sides, list(self._lams), self.t, self.n)
+
+    def _restore(self, state) -> None:
+        cs, us, p, self._sides, lams, self.t, self.n = state
+        for c, arr in zip(self.cs, cs):
+            c.x.array[:] = arr
+        for u, arr in zip(self.us, us):
+            u.x.array[:] = arr
+        self.p_species.x.array[:] = p
+        self._lams = lams
+        self._sync()
+
+    def _single_step(self) -> StepInfo:
+        """One step of the current Δt; raises :class:`SolverDiverged` on failure."""
         info = StepInfo()
         tim = info.timings
         n, nq, nv, dt = self.n_species, self._nq, self._nv, self.dt
@@ -413,6 +428,8 @@ class FEMMixture(FEMSolver):
         for a in range(n):
             keep = live & (cbar[a] > ABSENT * self.c_star)
             self.us[a].x.array[:] = np.where(keep, uk[a], 0.0)
+        for a in range(n):
+            self._courant(self.us[a].x.array, old[0][a])
         for a in range(n):
             outflow = self._assemble(self.f_outflow_s[a])
             self.cs[a].x.array[:] = self.cs[a].x.array - dt * outflow / self.vol.x.array

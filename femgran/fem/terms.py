@@ -33,6 +33,7 @@ __all__ = [
     "donor_outflow",
     "facet_probe",
     "momentum_transport",
+    "outflow_rate",
     "packing_operator",
     "packing_rhs",
     "side_weights",
@@ -205,3 +206,13 @@ def donor_outflow(c, u, q, n, m: Measures):
     un = ufl.dot(u("+"), n("+"))
     c_up = ufl.conditional(ufl.ge(un, 0.0), c("+"), c("-"))
     return un * c_up * (q("+") - q("-")) * m.dS
+
+
+def outflow_rate(u, q, n, m: Measures):
+    """Σ_out ∫_e max(u·n_K, 0) ds of each cell K (m^2/s): what its outflow takes per unit time.
+
+    Δt times it over |K| is the outflow Courant number of the donor-cell transport, the
+    fraction of a cell's content that leaves in one step (above 1, c turns negative).
+    """
+    un = ufl.dot(u("+"), n("+"))
+    return (ufl.max_value(un, 0.0) * q("+") + ufl.max_value(-un, 0.0) * q("-")) * m.dS

@@ -112,6 +112,20 @@ class StepInfo:
     substeps: int = 1
     frozen_faces: int = 0  # with a fluid: faces whose solid face value was frozen (donor cycling)
 
+    def then(self, second: StepInfo) -> StepInfo:
+        """This (half) step followed by ``second``: one step of the caller's Δt."""
+        return StepInfo(
+            iterations=self.iterations + second.iterations,
+            converged=self.converged and second.converged,
+            velocity_change=max(self.velocity_change, second.velocity_change),
+            lcp_iterations=self.lcp_iterations + second.lcp_iterations,
+            friction_iterations=self.friction_iterations + second.friction_iterations,
+            timings={k: self.timings.get(k, 0) + second.timings.get(k, 0)
+                     for k in set(self.timings) | set(second.timings)},
+            substeps=self.substeps + second.substeps,
+            frozen_faces=self.frozen_faces + second.frozen_faces,
+        )
+
 
 def check_supported(scene: Scene) -> None:
     """Raise :class:`SceneError` for scene features the FV backend does not model (yet)."""
@@ -349,18 +363,7 @@ class FVSolver:
             n = self.n
             second = self._advance(0.5 * dt, level + 1)
             self.n = n  # one step of the caller's Δt
-            merged = StepInfo(
-                iterations=first.iterations + second.iterations,
-                converged=first.converged and second.converged,
-                velocity_change=max(first.velocity_change, second.velocity_change),
-                lcp_iterations=first.lcp_iterations + second.lcp_iterations,
-                friction_iterations=first.friction_iterations + second.friction_iterations,
-                timings={k: first.timings.get(k, 0) + second.timings.get(k, 0)
-                         for k in set(first.timings) | set(second.timings)},
-                substeps=first.substeps + second.substeps,
-                frozen_faces=first.frozen_faces + second.frozen_faces,
-            )
-            return merged
+            return first.then(second)
 
     def _step(self, dt: float) -> StepInfo:
         gr, num = self.grid, self.num

@@ -153,8 +153,8 @@ STAB = ("physics.fluid=none", "physics.collisions=false", "initial.aspect_ratio=
         # no stabilisation (no Courant halving) and Δt = 50 ms, 10× the transport limit
         ("fv", ("numerics.fv.dx=0.02", "numerics.fv.dt=0.05", "numerics.fv.max_halvings=0"),
          ("outflow Courant number", "> 1")),
-        # the FEM's explicit donor-cell transport has no halving: c goes negative
-        ("fem", ("numerics.fem.h=0.02", "numerics.fem.dt=0.05"), ("negative volume fraction",)),
+        ("fem", ("numerics.fem.h=0.02", "numerics.fem.dt=0.05", "numerics.fem.max_halvings=0"),
+         ("outflow Courant number", "> 1")),
     ],
 )
 def test_unstable_configuration_is_caught_within_a_few_steps(backend, numerics, words):
@@ -173,7 +173,7 @@ def test_unstable_configuration_is_caught_within_a_few_steps(backend, numerics, 
     "backend, numerics",
     [
         ("fv", ("numerics.fv.dx=0.02", "numerics.fv.dt=0.0025", "numerics.fv.max_halvings=0")),
-        ("fem", ("numerics.fem.h=0.02", "numerics.fem.dt=0.0025")),
+        ("fem", ("numerics.fem.h=0.02", "numerics.fem.dt=0.0025", "numerics.fem.max_halvings=0")),
     ],
 )
 def test_stable_configuration_is_not_flagged(backend, numerics):
@@ -197,7 +197,8 @@ def test_campaign_specs_cover_the_issue_grid():
     assert declared <= {s.method for s in specs}
     assert len({s.name for s in specs}) == len(specs)  # one folder per run
     stab = bench.stability_specs(quick=True)
-    assert {s.params.get("max_halvings") for s in stab if s.backend == "fv"} >= {0, 6}
+    for backend in ("fv", "fem"):
+        assert {s.params.get("max_halvings") for s in stab if s.backend == backend} >= {0, 6}
     assert any(s.params.get("viscosity_floor") == 0.0 for s in stab)
     # from inside to well beyond the transport limit h/u_F, u_F ~ sqrt(2 g h0), h0 = 0.2 m
     for h in {s.h for s in stab}:

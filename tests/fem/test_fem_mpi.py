@@ -1,6 +1,7 @@
 """The FEM backend on 2 MPI ranks gives the serial answer (issue 4, rung 9, and DESIGN.md §8):
 masses, front position, largest and corner pressure and kinetic energy to 1e-8 relative, on
-the resting layer, on a short frictionless dam break and on one with Coulomb friction."""
+the resting layer, on a short frictionless dam break, on one with Coulomb friction and on one
+whose steps are halved (Courant)."""
 
 import sys
 import textwrap
@@ -27,6 +28,9 @@ SCRIPT = textwrap.dedent(
         "dam": (["initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.8"], 40, 10),
         "dam-friction": (["initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.8",
                           "physics.friction=true"], 30, 10),
+        # Δt = 20 ms, beyond the transport limit at 1 cm: steps are halved (Courant)
+        "dam-halved": (["initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.8",
+                        "physics.friction=true", "numerics.fem.dt=0.02"], 10, 5),
     }
 
 

@@ -1,0 +1,46 @@
+"""Courant halving in the FEM backend (as the FV's): a step whose donor-cell transport would take
+more from a cell than it holds is redone as two half steps (``numerics.fem.max_halvings``).
+
+Measured (dry a = 1 dam break, φ = 26°, 2 cm cells, L = 0.4 m, to 0.3 s): at Δt = 50 ms, ten
+times the transport limit h/√(2 g h0) ≈ 14 ms, the 6 steps take 26 sub-steps and give the
+front curve of the Δt = 2.5 ms run within 3.3 mm (3.3 % of h0; 0.1 mm at 0.3 s), mass to 1e-15;
+without halvings the same run stops at step 1 naming the outflow Courant number
+(tests/bench/test_bench.py). Two ranks give the serial answer with halvings too
+(tests/fem/test_fem_mpi.py, case ``dam-halved``).
+"""
+
+import numpy as np
+import pytest
+
+from femgran import scenes
+from femgran.run import run
+
+SCENE = ("physics.fluid=none", "physics.collisions=false", "initial.aspect_ratio=1",
+         "geometry.length=0.4", "time.t_end=0.3", "time.output_interval=0.05",
+         "time.stop_at_rest=false", "output.paraview=false", "output.png=false",
+         "numerics.fem.h=0.02")
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {dt: run(scenes.resolve("set1", SCENE + (f"numerics.fem.dt={dt}",)), "fem")
+            for dt in (0.0025, 0.05)}
+
+
+def test_a_step_beyond_the_transport_limit_is_halved_not_failed(runs):
+    s = runs[0.05].summary
+    assert s["status"] == "completed", s["message"]
+    assert s["steps"] == 6
+    assert s["substeps"] > 2 * s["steps"]  # halved, some steps more than once
+    assert s["mass_drift_rel"] < 1e-12
+    assert s["c_overshoot_max"] < 1e-6
+    fine = runs[0.0025].summary
+    assert fine["substeps"] == fine["steps"] == 120  # within the limit nothing is halved
+
+
+def test_the_halved_run_follows_the_small_step_front(runs):
+    coarse, fine = runs[0.05].series, runs[0.0025].series
+    x_fine = np.interp(coarse["t"], fine["t"], fine["x_front"])
+    gap = np.max(np.abs(np.asarray(coarse["x_front"]) - x_fine))
+    assert gap < 0.05 * 0.1  # 5 % of h0 (the FEM–FV rung's tolerance); measured 3.3 mm
+    assert gap > 0.0  # a different time step: not the same run
