@@ -101,10 +101,11 @@ def test_petsc_options_are_set_per_sub_step():
 
 
 def test_time_step_far_beyond_the_transport_limit_is_caught():
-    """Δt = 40 ms on 2 cm cells (Courant ≈ 2–4): stopped within a few steps, naming the field."""
+    """Δt = 40 ms on 2 cm cells (Courant ≈ 2–4) without step halving: stopped within a few
+    steps, naming the field (with halvings, tests/fem/test_courant_halving.py)."""
     s = scenes.get("set1", DRY + ["initial.aspect_ratio=2", "geometry.length=0.8",
                                   "numerics.fem.h=0.02", "numerics.fem.dt=0.04",
-                                  "time.output_interval=0.04"])
+                                  "numerics.fem.max_halvings=0", "time.output_interval=0.04"])
     sol = FEMSolver(s)
     with pytest.raises(SolverDiverged) as exc:
         for _ in range(20):
@@ -117,7 +118,8 @@ def test_time_step_far_beyond_the_transport_limit_is_caught():
 def test_a_diverged_run_keeps_its_output(tmp_path):
     s = scenes.get("set1", DRY + ["initial.aspect_ratio=2", "geometry.length=0.8",
                                   "numerics.fem.h=0.02", "numerics.fem.dt=0.04",
-                                  "time.output_interval=0.04", "output.png=false"])
+                                  "numerics.fem.max_halvings=0", "time.output_interval=0.04",
+                                  "output.png=false"])
     res = run(s, backend="fem", out=tmp_path)
     assert res.status == "diverged"
     assert json.loads((tmp_path / "summary.json").read_text())["status"] == "diverged"
