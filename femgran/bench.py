@@ -631,6 +631,7 @@ def _options(overrides: list[str]) -> dict[str, Any]:
         "numerics.fem.friction": "friction", "numerics.fv.sign_width": "sign_width",
         "numerics.fem.sign_width": "sign_width", "numerics.fem.viscosity_floor":
         "viscosity_floor", "numerics.fv.max_halvings": "max_halvings",
+        "numerics.fem.max_halvings": "max_halvings",
     }
     for ov in overrides:
         k, _, v = ov.partition("=")

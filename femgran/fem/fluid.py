@@ -64,7 +64,7 @@ from petsc4py import PETSc
 from femgran.closures.drag import drag_function, slip_speed
 from femgran.fem import terms
 from femgran.fem.lcp import BoundedVI, set_options
-from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, _options
+from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed, _options
 from femgran.fv.fluid import FREE_DONOR_ITERATIONS, INITIAL_PRESSURE_STEPS, MIXTURE_TOL
 from femgran.fv.solver import EMPTY, PACKED, PACKING_TOL, SolverDiverged, StepInfo
 
@@ -482,7 +482,7 @@ class FluidPhase:
                 lam, res = friction.project(s._u_fric.x.petsc_vec,
                                             friction.link_load(p_load, half_weight), dt, lam)
                 if not res.converged:
-                    raise SolverDiverged(
+                    raise SubSolveFailed(
                         f"friction projection not converged: natural residual {res.error:.2e}"
                         f" m/s after {res.iterations} SNES VI iterations (reason {res.reason})",
                         s.t, s.n, "friction")
@@ -670,7 +670,7 @@ class FluidPhase:
             res = self._vi_pivoting.solve(x, lower, upper)
             self.pivoting_solves += 1
         if not res.converged:
-            raise SolverDiverged(
+            raise SubSolveFailed(
                 f"fluid and packing pressures not converged: error {res.error:.2e} after"
                 f" {res.iterations} SNES VI iterations (reason {res.reason})", s.t, s.n, "p0")
         return x[0::2].copy(), x[1::2].copy(), res.iterations

@@ -33,7 +33,11 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-__all__ = ["DEFAULT_OPTIONS", "BoundedVI", "VIResult"]
+__all__ = ["DEFAULT_OPTIONS", "RESTARTS", "BoundedVI", "VIResult"]
+
+#: Further SNES solves from the last iterate while its natural residual is above the tolerance
+#: and each one at least halves it.
+RESTARTS = 3
 
 DEFAULT_OPTIONS: dict[str, object] = {
     "snes_type": "vinewtonrsls",
@@ -110,21 +114,33 @@ class BoundedVI:
         self.upper.setArray(upper)
         self.snes.setVariableBounds(self.lower, self.upper)
         self.x.setArray(np.clip(x, lower, upper))
-        self.snes.solve(None, self.x)
-        reason = self.snes.getConvergedReason()
-        its = self.snes.getIterationNumber()
+        d = self.A.getDiagonal().getArray(readonly=True)
+        its, best = 0, np.inf
+        for _ in range(1 + RESTARTS):
+            self.snes.solve(None, self.x)
+            reason = self.snes.getConvergedReason()
+            its += self.snes.getIterationNumber()
+            error = self._natural_residual(d, lower, upper)
+            # SNES stops on its reduced residual (e.g. reason 3, relative decrease) while the
+            # natural residual can still sit just above tol: go on from the iterate, as long
+            # as that improves it
+            if error <= self.tol or not error < 0.5 * best:
+                break
+            best = error
+        x[:] = self.x.getArray(readonly=True)
+        return VIResult(its, reason, error, error <= self.tol)
+
+    def _natural_residual(self, d, lower, upper) -> float:
+        """The natural residual, max |d (x − clip(x − F/d, lo, hi))| over all ranks."""
         xs = self.x.getArray(readonly=True)
         self._residual(None, self.x, self.f)
         f = self.f.getArray(readonly=True)
-        d = self.A.getDiagonal().getArray(readonly=True)
         with np.errstate(invalid="ignore"):  # d·(±inf) where d = 0 is discarded below
             # d (x − clip(x − F/d, lo, hi)), multiplied through by d > 0
             nat = d * xs - np.clip(d * xs - f, d * lower, d * upper)
         nat = np.where(d > 0, nat, np.where(lower < upper, f, 0.0))
         local = float(np.max(np.abs(nat), initial=0.0))
-        error = self.A.getComm().tompi4py().allreduce(local, op=MPI.MAX)
-        x[:] = xs
-        return VIResult(its, reason, error, error <= self.tol)
+        return self.A.getComm().tompi4py().allreduce(local, op=MPI.MAX)
 
     def destroy(self) -> None:
         """Free the PETSc objects."""

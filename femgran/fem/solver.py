@@ -82,8 +82,8 @@ from femgran.meshing import channel_spec, structured_counts
 from femgran.model import mixture_errors
 from femgran.scene import Scene, SceneError
 
-__all__ = ["FEMSolver", "check_supported", "viscous_rheology", "SUBSTEPS", "TOL_VELOCITY",
-           "MAX_ITERATIONS"]
+__all__ = ["FEMSolver", "SubSolveFailed", "check_supported", "viscous_rheology", "SUBSTEPS",
+           "TOL_VELOCITY", "MAX_ITERATIONS"]
 
 #: Convergence of the donor-direction iterations of step (xi): velocity change (m/s).
 TOL_VELOCITY = 1.0e-3
@@ -121,6 +121,18 @@ SUBSTEPS: dict[str, tuple[str, dict]] = {
     # the joint (p0, p) VI (femgran.fem.fluid), over femgran.fem.lcp.DEFAULT_OPTIONS
     "fluid_pressure": ("femgran_fluid_pressure_", {}),
 }
+
+
+class SubSolveFailed(SolverDiverged):
+    """A sub-step's variational inequality (packing, friction) did not converge.
+
+    :meth:`FEMSolver.step` redoes such a step as two half steps, as one whose transport
+    exceeds the Courant limit, up to ``numerics.fem.max_halvings`` times.
+    """
+
+    def __init__(self, message: str, t: float, step: int, field_name: str, where=None):
+        self.detail = message
+        super().__init__(message, t, step, field_name, where)
 
 
 def check_supported(scene: Scene) -> None:
@@ -621,7 +633,8 @@ class FEMSolver:
         When the corrected velocities would take more from a cell than it holds (outflow
         Courant number above 1, which would make c negative), the step is redone as two half
         steps, recursively ``numerics.fem.max_halvings`` times, as the FV backend does (0:
-        never; the run then stops with the Courant number in the message).
+        never; the run then stops with the Courant number in the message). A step whose
+        packing or friction VI does not converge (:class:`SubSolveFailed`) is halved alike.
         """
         if self.fluid is not None and not self.fluid._initialised:
             self.fluid._initialise_pressures()  # before any state is saved for a redo
@@ -636,8 +649,11 @@ class FEMSolver:
         state = self._save()
         try:
             return self._single_step()
-        except _CourantExceeded as exc:
+        except (_CourantExceeded, SubSolveFailed) as exc:
             if level >= self.scene.numerics.fem.max_halvings:
+                if isinstance(exc, SubSolveFailed):
+                    raise SolverDiverged(f"{exc.detail}, even at Δt/{2**level}", exc.t,
+                                         exc.step, exc.field, exc.where) from None
                 raise SolverDiverged(
                     f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
                     self.t, self.n, "c", exc.cell) from None
@@ -718,7 +734,7 @@ class FEMSolver:
                 lam, res = friction.project(self._u_fric.x.petsc_vec,
                                             friction.link_load(p_load, half_weight), self.dt, lam)
                 if not res.converged:
-                    raise SolverDiverged(
+                    raise SubSolveFailed(
                         f"friction projection not converged: natural residual {res.error:.2e}"
                         f" m/s after {res.iterations} SNES VI iterations (reason {res.reason})",
                         self.t, self.n, "friction")
@@ -870,7 +886,7 @@ class FEMSolver:
         res = self.lcp.solve(p_owned, np.zeros_like(p_owned),
                              np.where(candidates, PETSc.INFINITY, 0.0))
         if not res.converged:
-            raise SolverDiverged(
+            raise SubSolveFailed(
                 f"packing complementarity not reached: error {res.error:.2e} after"
                 f" {res.iterations} SNES VI iterations (reason {res.reason})",
                 self.t, self.n, "p")

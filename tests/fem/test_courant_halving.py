@@ -1,5 +1,6 @@
-"""Courant halving in the FEM backend (as the FV's): a step whose donor-cell transport would take
-more from a cell than it holds is redone as two half steps (``numerics.fem.max_halvings``).
+"""Step halving in the FEM backend (as the FV's): a step whose donor-cell transport would take
+more from a cell than it holds, or whose packing or friction VI does not converge, is redone as
+two half steps (``numerics.fem.max_halvings``).
 
 Measured (dry a = 1 dam break, φ = 26°, 2 cm cells, L = 0.4 m, to 0.3 s): at Δt = 50 ms, ten
 times the transport limit h/√(2 g h0) ≈ 14 ms, the 6 steps take 26 sub-steps and give the
@@ -44,3 +45,22 @@ def test_the_halved_run_follows_the_small_step_front(runs):
     gap = np.max(np.abs(np.asarray(coarse["x_front"]) - x_fine))
     assert gap < 0.05 * 0.1  # 5 % of h0 (the FEM–FV rung's tolerance); measured 3.3 mm
     assert gap > 0.0  # a different time step: not the same run
+
+
+def test_a_step_whose_packing_vi_fails_is_halved_too():
+    """The tensor form at 1 cm with Δt = 50 ms: the packing VI of the first step stops at a
+    natural residual above its tolerance (measured 1.2e-10 after 51 iterations against 1e-10);
+    halved, the run completes (4 steps in 30 sub-steps to 0.2 s)."""
+    base = ("physics.fluid=none", "physics.collisions=false", "initial.aspect_ratio=2",
+            "geometry.length=1.0", "time.t_end=0.2", "time.output_interval=0.05",
+            "physics.coulomb=tensor", "numerics.fem.friction=regularised",
+            "numerics.fem.h=0.01", "numerics.fem.dt=0.05", "output.paraview=false",
+            "output.png=false")
+    failed = run(scenes.resolve("set1", base + ("numerics.fem.max_halvings=0",)), "fem").summary
+    assert failed["status"] == "diverged"
+    assert "packing complementarity not reached" in failed["message"]
+    assert "even at Δt/1" in failed["message"]
+    halved = run(scenes.resolve("set1", base), "fem").summary
+    assert halved["status"] == "completed", halved["message"]
+    assert halved["substeps"] > halved["steps"] == 4
+    assert halved["mass_drift_rel"] < 1e-12
