@@ -222,6 +222,12 @@ class LinkFriction:
         self.A.setDiagonal(diag, addv=PETSc.InsertMode.ADD_VALUES)
         diag.destroy()
 
+    def transpose(self, lam: np.ndarray) -> np.ndarray:
+        """Cᵀλ of owned link impulses on the owned RT dofs (the velocity change is M⁻¹ Cᵀλ)."""
+        self._lam.setArray(lam)
+        self.C.multTranspose(self._lam, self._impulse)
+        return self._impulse.getArray(readonly=True).copy()
+
     def project(self, U: PETSc.Vec, p_link: np.ndarray, dt: float, lam: np.ndarray | None
                 ) -> tuple[np.ndarray, VIResult]:
         """Add the friction impulses to the owned velocities of ``U`` (in place).

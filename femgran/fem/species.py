@@ -58,7 +58,8 @@ from femgran.closures.packing import (
 from femgran.fem import solver as fem_solver
 from femgran.fem import terms
 from femgran.fem.friction import LinkFriction
-from femgran.fem.lcp import BoundedVI
+from femgran.fem.interspecies import JointFriction
+from femgran.fem.lcp import BoundedVI, VIResult
 from femgran.fem.solver import (
     FRICTION_TOL,
     MAX_ITERATIONS,
@@ -68,6 +69,7 @@ from femgran.fem.solver import (
     _options,
     check_supported,
 )
+from femgran.fv.interspecies import pair_tangents
 from femgran.fv.solver import (
     BOUNDS_TOL,
     EMPTY,
@@ -253,7 +255,10 @@ class FEMMixture(FEMSolver):
             g = fem.Function(V)
             g.interpolate(lambda x, e=e: np.vstack([np.full_like(x[0], e[0]),
                                                     np.full_like(x[0], e[1])]))
-            unit.append(g.x.array * self.inner)
+            unit.append(g.x.array.copy())
+        # the horizontal velocity's dofs: the vertical facets (flux of e_x through them)
+        horizontal = (np.abs(unit[0]) > np.abs(unit[1]))[: self._nv]
+        unit = [u * self.inner for u in unit]
         self._gravity = [p["gx"] * unit[0] + p["gy"] * unit[1] for p in self._params]
         # forms, compiled once
         m, nrm = self.m, ufl.FacetNormal(self.mesh)
@@ -291,6 +296,16 @@ class FEMMixture(FEMSolver):
                     prefix, opts, tol=FRICTION_TOL * TOL_VELOCITY))
             else:
                 self.frictions.append(None)
+        # the Coulomb part of the solid–solid force (2.38): pairs with tan φαβ > 0
+        pairs = pair_tangents([p["tan_phi"] for p in self._params])
+        self.joint = None
+        if pairs:
+            self.joint = JointFriction(
+                self.frictions, pairs,
+                lambda tan: LinkFriction(self._P1, V, self.bc, m, facet_tags, tan, 0.0, prefix,
+                                         opts, tol=FRICTION_TOL * TOL_VELOCITY),
+                self.length[: self._nv], horizontal, self.comm)
+        self._mus = [None] * len(pairs)
         self._u_fric = fem.Function(V)
         self._lams = [None] * n
         self._sides = [self._sides_of(c) for c in self.cs]
@@ -360,15 +375,25 @@ class FEMMixture(FEMSolver):
         half_weight = [0.5 * par["gamma"] * c * (-par["gy"]) * self._dy
                        for par, c in zip(self._params, c_old)]
         p_load = [self._species_load(a, pk[:, a], c_old[a]) for a in range(n)]
+        minv = [(self.inner / mass)[:nv] for mass in masses]
         for a, fr in enumerate(self.frictions):
             if fr is not None:
-                fr.set_masses((self.inner / masses[a])[:nv])
-        lams = list(self._lams)
+                fr.set_masses(minv[a])
+        if self.joint is not None:
+            self.joint.set_masses(minv)
+        lams, mus = list(self._lams), list(self._mus)
         tim["friction"] = 0.0
         for k in range(1, MAX_ITERATIONS + 1):
             bt_total = self._bt(pk.sum(axis=1))
             for a in range(n):
                 self._uks[a].x.array[:] = uk[a]
+            if self.joint is not None:  # own shear and interaction of all species (2.38)
+                tf = time.perf_counter()
+                lams, mus, its = self._joint_friction(U0, pk, bt_total, p_load, half_weight,
+                                                      c_old, lams, mus)
+                info.friction_iterations += its
+                tim["friction"] += time.perf_counter() - tf
+            for a in range(n if self.joint is None else 0):
                 us = U0[a]
                 fr = self.frictions[a]
                 if fr is not None:
@@ -435,7 +460,7 @@ class FEMMixture(FEMSolver):
             self._sides = old[3]
             self._sync()
             raise
-        self._lams = lams
+        self._lams, self._mus = lams, mus
         tim["checks"] = time.perf_counter() - t3
         return info
 
@@ -452,6 +477,38 @@ class FEMMixture(FEMSolver):
     def _response(self, a: int, bt_own: np.ndarray, bt_total: np.ndarray) -> np.ndarray:
         """Pressure correction of species a, Dα (c0 Bᵀpα + c̄α BᵀP) (2.38), local array."""
         return self._k_own[a].x.array * bt_own + self._k_cross[a].x.array * bt_total
+
+    def _joint_friction(self, U0, pk, bt_total, p_load, half_weight, c_old, lams, mus):
+        """Own shear and interaction impulses of all species (:mod:`femgran.fem.interspecies`).
+
+        Sets the predicted velocities of the packing VI (``_uhats``) and returns the own and
+        the pair impulses and the VI iterations.
+        """
+        n, nv, dt = self.n_species, self._nv, self.dt
+        gps = [self._response(a, self._bt(pk[:, a]), bt_total) for a in range(n)]
+        own_loads = [None if fr is None else fr.link_load(p_load[a], half_weight[a])
+                     for a, fr in enumerate(self.frictions)]
+        pair_loads = self.joint.pair_loads(c_old, [pk[:, a] for a in range(n)])
+        vel = [(U0[a] + gps[a])[:nv] for a in range(n)]
+        changes, lams, mus, its, _ = self.joint.solve(vel, own_loads, pair_loads, dt, lams, mus,
+                                                      self._friction_checked)
+        w = self._u_fric.x
+        for a in range(n):
+            w.array[:nv] = vel[a] + changes[a]
+            w.scatter_forward()
+            self._uhats[a].x.array[:] = w.array - gps[a]
+        return lams, mus, its
+
+    def _friction_checked(self, res: VIResult, what: str) -> None:
+        """Raise :class:`SolverDiverged` for a friction VI of the joint solve not converged."""
+        if res.converged:
+            return
+        names = "/".join(self.species[int(a)].name for a in what.split("/"))
+        kind = "interaction" if "/" in what else "own shear"
+        raise SolverDiverged(
+            f"friction projection ({kind}) of {names} not converged: natural residual"
+            f" {res.error:.2e} m/s after {res.iterations} SNES VI iterations (reason"
+            f" {res.reason})", self.t, self.n, f"friction[{names}]")
 
     def _species_load(self, a: int, p_owned, c_owned) -> np.ndarray:
         """Friction pressure of species a: pα, or its overburden where larger (Pa)."""

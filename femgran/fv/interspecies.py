@@ -37,10 +37,13 @@ import scipy.sparse as sp
 
 from femgran.fv.lcp import solve_box_qp
 
-__all__ = ["pair_tangents", "pair_bounds", "joint_friction", "JointResult", "MAX_SWEEPS"]
+__all__ = ["pair_tangents", "pair_bounds", "joint_friction", "JointResult", "MAX_SWEEPS",
+           "SWEEP_TOL"]
 
 #: Gauss–Seidel sweeps between the own and the interaction impulses within one friction solve.
 MAX_SWEEPS = 20
+#: Largest velocity change of a Gauss–Seidel sweep at which the sweeps stop (m/s).
+SWEEP_TOL = 1.0e-4
 
 
 def pair_tangents(tan_phis) -> list[tuple[int, int, float]]:
@@ -86,7 +89,7 @@ class JointResult:
 
 
 def joint_friction(C, minv, solid, vel, own_bounds, pairs, x0=None, cache=None,
-                   grad_tol=1e-7, sweep_tol=1e-4, max_sweeps=MAX_SWEEPS):
+                   grad_tol=1e-7, sweep_tol=SWEEP_TOL, max_sweeps=MAX_SWEEPS):
     """Solve the friction QP of all species of one velocity component.
 
     The own impulses of all species are one QP (coupled through M⁻¹ in a fluid); every pair's
