@@ -28,11 +28,13 @@ monodisperse P solves it: the split invariance of thesis §5.2.1 holds by constr
 closures are :mod:`femgran.closures.packing`'s; :func:`species_limits` and
 :func:`held_deficit` are the FV's rules on the owned cells.
 
+The Coulomb part of the solid–solid force (2.38, tan φβα on the relative shear of two
+species) is the FV's: bounded equal-and-opposite impulses on the relative link velocities of
+every pair, solved with the species' own shear by the FV's Gauss–Seidel sweeps
+(:mod:`femgran.fem.interspecies`); it vanishes where the species move alike (split species).
+
 Not modelled here (:func:`femgran.fem.solver.check_supported` refuses them): a moving fluid,
-the collisional stress, the tensor form's viscous step, and the Coulomb part of the
-solid–solid force (2.38, tan φβα on relative shear, the FV's joint QP): it vanishes where the
-species move alike (split species), so the split invariance is unaffected, but a binary
-mixture with friction differs from the FV by it.
+the collisional stress and the tensor form's viscous step.
 """
 
 from __future__ import annotations

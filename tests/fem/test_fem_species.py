@@ -1,9 +1,11 @@
 """N solid species in the FEM backend (thesis §2.3–2.4, §5.2.1; issue 6, FEM half).
 
 Split invariance (figure 5.9): a monodisperse column run as two identical species gives the
-monodisperse FEM front and total solid pressure, both species moving alike; the binary step is
-the FV's (:mod:`femgran.fv.species`) to round-off without friction; 2 MPI ranks give the serial
-answer.
+monodisperse FEM front and total solid pressure, both species moving alike (and no interaction
+impulse between them); the binary step is the FV's (:mod:`femgran.fv.species`) to round-off
+without friction, and with friction — own shear plus the Coulomb part of 2.38 between the
+species (:mod:`femgran.fem.interspecies`) — to the round-off amplification of the frictional
+mixture step; 2 MPI ranks give the serial answer.
 """
 
 import sys
@@ -39,8 +41,8 @@ def test_split_species_give_the_monodisperse_front_and_pressure(mono_run, fracti
     assert res.summary["species"][0]["name"].endswith("-a")
     m, s = mono_run.series, res.series
     assert np.array_equal(m["t"], s["t"])
-    # measured at t <= 0.3 s (F = 0, 0.25, 0.5): front 6.5e-8, 6.7e-8, 1.4e-7 m; corner
-    # pressure 6.1e-7, 6.2e-7, 7.2e-7 of its largest value: the step (xi) iterations stop at
+    # measured at t <= 0.3 s (F = 0, 0.25, 0.5): front 6.5e-8, 1.7e-7, 8.3e-8 m; corner
+    # pressure 6.1e-7, 7.1e-7, 6.4e-7 of its largest value: the step (xi) iterations stop at
     # 1 mm/s and the friction VIs at 1e-7 m/s on slightly different iterates
     assert np.abs(s["x_front"] - m["x_front"]).max() < 1e-5
     assert np.abs(s["p_corner"] - m["p_corner"]).max() < 1e-5 * m["p_corner"].max()
@@ -56,16 +58,19 @@ def test_split_species_move_with_the_same_velocity():
         sol.step()
     nq = sol._nq
     ca, cb = (c.x.array[:nq] for c in sol.cs)
-    # measured after 40 steps: c 5.6e-10, velocities 4.3e-8 m/s, total pressure
-    # 9.9e-9 of max p
+    # measured after 40 steps: c 1.3e-10, velocities 7.8e-9 m/s, pressure split 7.3e-8 and
+    # total pressure 1.3e-8 of max p; interaction impulses 3.4e-9 of the own-shear impulses
     assert np.abs(ca - 0.25 / 0.75 * cb).max() < 1e-8
     assert sol.max_speed() > 0.1  # the column is collapsing
     ua, ub = (u.x.array[: sol._nv] / sol.length[: sol._nv] for u in sol.us)  # m/s
     assert np.abs(ua - ub).max() < 1e-7  # the friction VI's tolerance
     np.testing.assert_allclose(sol.c.x.array[:nq], mono.c.x.array[:nq], rtol=0, atol=1e-8)
     p = sol.p_species.x.array[: 2 * nq].reshape(nq, 2)
-    assert np.abs(p[:, 0] - 0.25 * p.sum(1)).max() < 1e-6 * p.max()  # measured 2.3e-7
+    assert np.abs(p[:, 0] - 0.25 * p.sum(1)).max() < 1e-6 * p.max()
     assert np.abs(p.sum(1) - mono.p.x.array[:nq]).max() < 1e-6 * p.max()
+    # the Coulomb part of 2.38 acts (the pair is in contact) but has no relative shear to brake
+    assert sol.joint is not None and sol._mus[0] is not None
+    assert np.abs(sol._mus[0]).max() < 1e-6 * max(np.abs(lam).max() for lam in sol._lams)
 
 
 def test_frictionless_binary_is_the_fv_scheme_to_round_off():
@@ -85,6 +90,96 @@ def test_frictionless_binary_is_the_fv_scheme_to_round_off():
         np.testing.assert_allclose(a[f"mass_{n}"], b[f"mass_{n}"], rtol=1e-12)
     assert np.abs(a["p_corner"] - b["p_corner"]).max() < 1e-9 * b["p_corner"].max()
     assert a["x_front"][-1] > 1.5 * a["x_front"][0]  # it did flow
+
+
+def test_frictional_binary_is_the_fv_scheme():
+    """B1.1 (0.7 + 3 mm, σ = 1.4), dry with Coulomb friction (own shear of both species and
+    the Coulomb part of 2.38 between them), 2 cm cells, 0.2 s: the FEM mixture step is the FV's.
+
+    Measured (``python -m pytest tests/fem/test_fem_species.py -k frictional_binary``; the
+    differences of the series over t <= 0.2 s): fronts 9.3e-8 m (the small grains' 2.9e-7 m),
+    centres of mass 9.3e-8 m, segregation index 3.3e-7, corner pressure 6e-2 Pa of 3.2 kPa.
+    Without the interaction term the FEM missed the FV by 6.9e-4 m (small grains' front),
+    9.1e-4 (segregation index) and 72 Pa. Not round-off as without friction: the frictional
+    mixture step amplifies round-off (a relative 1e-14 change of the FEM velocities at step 3
+    moves the species' pressures by 5e-8 of their largest value by step 11, with or without
+    the interaction term), and the FEM's friction VI's diagonal shift is 1e-9 against the FV's
+    1e-10; with the interaction switched off in both backends the two drift apart at the same
+    rate (c to 1.5e-8 after 30 steps). Tolerances: 10x the measured differences."""
+    s = scenes.get("B1.1", BINARY + ["time.t_end=0.2"])
+    assert s.physics.friction
+    fem, fv = run(s, backend="fem"), run(s, backend="fv")
+    assert fem.status == fv.status == "completed"
+    a, b = fem.series, fv.series
+    assert np.array_equal(a["t"], b["t"])
+    names = [sp.name for sp in s.species]
+    for key in ["x_front"] + [f"{k}_{n}" for n in names for k in ("x_cm", "y_cm", "x_front")]:
+        assert np.abs(a[key] - b[key]).max() < 3e-6, key
+    assert np.abs(a["segregation_index"] - b["segregation_index"]).max() < 3e-6
+    for n in names:
+        np.testing.assert_allclose(a[f"mass_{n}"], b[f"mass_{n}"], rtol=1e-12)
+    assert np.abs(a["p_corner"] - b["p_corner"]).max() < 2e-4 * b["p_corner"].max()
+    assert a["x_front"][-1] > 1.5 * a["x_front"][0]  # it did flow
+
+
+def test_interaction_impulses_are_equal_and_opposite_and_brake_relative_shear_only():
+    """The FEM's Coulomb part of 2.38 (femgran.fem.interspecies) on B1.1's mesh, without own
+    shear: species 0 sheared (u = y), species 1 at rest. The pair impulse acts equal and
+    opposite (M0 ΔU0 + M1 ΔU1 = 0 on every dof); an ample bound removes the relative shear on
+    every inner link, a small one slides every link at its bound; a uniform relative motion
+    (no relative shear) is not touched. As the FV's test in tests/fv/test_fv_species.py."""
+    from dolfinx import fem as dfem
+
+    sol = FEMSolver(scenes.get("B1.1", BINARY))
+    jf, nv = sol.joint, sol._nv
+    assert jf is not None and len(jf.pairs) == 1
+    lf = jf.links[0]
+    masses = (1.0, 3.0)
+    minv = [sol.inner[:nv] / m for m in masses]
+    jf.set_masses(minv)
+    inner = (lf.tan > 0) & lf.active
+
+    def flux(field):
+        f = dfem.Function(sol.V)
+        f.interpolate(field)
+        return f.x.array[:nv] * sol.inner[:nv]
+
+    def link_velocity(u):
+        v, out = lf.C.createVecRight(), lf.C.createVecLeft()
+        v.setArray(u)
+        lf.C.mult(v, out)
+        return out.getArray(readonly=True).copy()
+
+    def check(res, what):
+        assert res.converged, (what, res)
+
+    shear = flux(lambda x: np.vstack([x[1], np.zeros_like(x[0])]))
+    rest = np.zeros(nv)
+    no_own = [np.zeros(lf.length.size)] * 2
+    dt = sol.dt
+    before = link_velocity(rest - shear)
+    sheared = inner & (np.abs(before) > 1e-3)  # the x links (τ_xy), relative speed 0.02 m/s
+    assert sheared.sum() > 0.4 * inner.sum()
+    for load, removed in ((1e12, True), (1e-2, False)):
+        (d0, d1), _, mus, _, _ = jf.solve([shear, rest], no_own, [np.full(lf.length.size, load)],
+                                          dt, [None, None], [None], check)
+        np.testing.assert_allclose(masses[0] * d0 + masses[1] * d1, 0.0, atol=1e-14)
+        rel = link_velocity((rest + d1) - (shear + d0))
+        if removed:
+            # the VI's tolerance, 1e-7 m/s, of 0.02 m/s (measured 4.5e-9 m/s: the shift 1e-9)
+            assert np.abs(rel[inner]).max() < 1e-7
+        else:
+            bound = dt * lf.tan * load * lf.length
+            np.testing.assert_allclose(np.abs(mus[0][sheared]), bound[sheared], rtol=1e-12)
+            # braked, never reversed: the chains' end links slow down (interior dofs get equal
+            # and opposite bounded impulses from their two links)
+            assert np.all(rel[sheared] * before[sheared] > 0)
+            assert np.all(np.abs(rel[sheared]) <= np.abs(before[sheared]) * (1 + 1e-12))
+            assert np.abs(rel[sheared]).min() < 0.99 * np.abs(before[sheared]).min()
+    uniform = flux(lambda x: np.vstack([np.ones_like(x[0]), np.zeros_like(x[0])]))
+    (d0, d1), _, mus, _, _ = jf.solve([uniform, rest], no_own, [np.full(lf.length.size, 1e12)],
+                                      dt, [None, None], [None], check)
+    assert np.abs(d0).max() < 1e-14 and np.abs(d1).max() < 1e-14
 
 
 def test_species_limits_of_identical_species_and_the_held_deficit():
@@ -130,16 +225,21 @@ SCRIPT = textwrap.dedent(
 
 @pytest.mark.skipif(not MPIEXEC.exists(), reason="no mpiexec beside the interpreter")
 def test_binary_run_on_two_ranks_gives_the_serial_answer(tmp_path):
-    """B1.1 dry with friction, 2 cm, 0.1 s (measured: fronts to 1.7e-11 m, kinetic energy
-    1.7e-8 and corner pressure 4.8e-8 relative, masses 2e-16)."""
+    """B1.1 dry with friction (own shear and the Coulomb part of 2.38), 2 cm, 0.1 s.
+
+    Measured at steps 25/50/75/100: fronts to 1.5e-11 m, masses 3e-16, kinetic energy 1.7e-8,
+    fines' centre height 4.2e-8 and corner pressure 1.1e-6 relative (at step 50; the corner
+    pressure is the most sensitive to the round-off amplification of the frictional mixture
+    step: without the interaction term it differs by up to 3.6e-7 over the 100 steps), with the
+    same SIMPLE iterations, VI iterations and Gauss–Seidel sweeps on both."""
     serial = run_on_ranks(tmp_path, SCRIPT, "species_on_ranks.py", 1)
     parallel = run_on_ranks(tmp_path, SCRIPT, "species_on_ranks.py", 2)
     assert serial[-1]["kinetic"] > 1.0  # flowing
     for a, b in zip(serial, parallel):
         assert abs(a["front"] - b["front"]) < 1e-4
         np.testing.assert_allclose(b["masses"], a["masses"], rtol=1e-12)
-        for key in ("kinetic", "p_corner", "fines_y"):
-            assert b[key] == pytest.approx(a[key], rel=1e-6), key
+        for key, rel in (("kinetic", 1e-6), ("p_corner", 1e-5), ("fines_y", 1e-6)):
+            assert b[key] == pytest.approx(a[key], rel=rel), key
 
 
 if __name__ == "__main__":
