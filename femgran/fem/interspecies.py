@@ -100,7 +100,8 @@ class JointFriction:
             dt: time step (s).
             lams: per species its own impulses of the last solve (warm start) or None.
             mus: per pair its impulses of the last solve, None where it was left out.
-            check: called with every VI's result and what it solved (raises on failure).
+            check: called with every VI's result and what it solved, the species index or
+                "α/β" for a pair (raises on failure).
 
         Returns:
             (velocity change of every species (owned), own impulses, pair impulses, VI
