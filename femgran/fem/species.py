@@ -68,6 +68,7 @@ from femgran.fem.solver import (
     MOVING,
     TOL_VELOCITY,
     FEMSolver,
+    SubSolveFailed,
     _options,
     check_supported,
 )
@@ -421,7 +422,7 @@ class FEMMixture(FEMSolver):
                                               fr.link_load(p_load[a], half_weight[a]), dt,
                                               lams[a])
                     if not res.converged:
-                        raise SolverDiverged(
+                        raise SubSolveFailed(
                             f"friction projection of species {self.species[a].name} not"
                             f" converged: natural residual {res.error:.2e} m/s after"
                             f" {res.iterations} SNES VI iterations (reason {res.reason})",
@@ -524,7 +525,7 @@ class FEMMixture(FEMSolver):
             return
         names = "/".join(self.species[int(a)].name for a in what.split("/"))
         kind = "interaction" if "/" in what else "own shear"
-        raise SolverDiverged(
+        raise SubSolveFailed(
             f"friction projection ({kind}) of {names} not converged: natural residual"
             f" {res.error:.2e} m/s after {res.iterations} SNES VI iterations (reason"
             f" {res.reason})", self.t, self.n, f"friction[{names}]")
@@ -573,7 +574,7 @@ class FEMMixture(FEMSolver):
         x = pk.ravel().copy()
         res = self.vi_joint.solve(x, np.zeros_like(x), np.where(candidates, PETSc.INFINITY, 0.0))
         if not res.converged:
-            raise SolverDiverged(
+            raise SubSolveFailed(
                 f"packing complementarity of the species not reached: error {res.error:.2e}"
                 f" after {res.iterations} SNES VI iterations (reason {res.reason})",
                 self.t, self.n, "p")
