@@ -68,8 +68,8 @@ from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, _options
 from femgran.fv.fluid import FREE_DONOR_ITERATIONS, INITIAL_PRESSURE_STEPS, MIXTURE_TOL
 from femgran.fv.solver import EMPTY, PACKED, PACKING_TOL, SolverDiverged, StepInfo
 
-__all__ = ["FluidPhase", "FractionalStepFluid", "corner_shear", "fluid_transport",
-           "transposed_stress"]
+__all__ = ["CellGradient", "FluidPhase", "FractionalStepFluid", "StaggeredViscosity",
+           "corner_shear", "fluid_transport", "transposed_stress"]
 
 
 def fluid_transport(u, v, g_centre, g_vertex, x_centre, vol, ones, mu, mu_vertex, wall: float,
@@ -166,6 +166,113 @@ def corner_shear(u0, psi, vol, ones, n, m):
             * m.dS_vertex)
 
 
+class StaggeredViscosity:
+    """A cell viscosity, its vertex mean and the corner shear rates of a velocity field.
+
+    The FV's μ (cells), μ_corner (mean of the cells at a corner) and the corner ∂v/∂x, ∂u/∂y of
+    the lagged transposed stress: what :func:`fluid_transport` and :func:`transposed_stress`
+    read. Used for the fluid's μ0 (+ μT) by :class:`FluidPhase` and for the solids' collisional
+    viscosity μ_c by :class:`femgran.fem.collisions.CollisionalStress`.
+
+    Args:
+        solver: the FEM solver (its spaces, measures and geometry Functions are used).
+        velocity: the RT velocity whose lagged transposed stress :meth:`transpose` builds.
+
+    Attributes:
+        cell: μ of the cells (DQ0, Pa s); vertex: its mean at the vertices (Q1, Pa s);
+        shear: (∂v/∂x, ∂u/∂y) of ``velocity`` at the vertices (Q1 vector, 1/s).
+    """
+
+    def __init__(self, solver, velocity):
+        s = solver
+        self.s, self.velocity = s, velocity
+        m = s.m
+        self._n = n = ufl.FacetNormal(s.mesh)
+        Q1 = fem.functionspace(s.mesh, ("Q", 1))
+        psi1 = ufl.TestFunction(Q1)
+        self.cell = fem.Function(s.Q)
+        self.vertex = fem.Function(Q1)
+        self.shear = fem.Function(s._P1)
+        self.f_vertex = fem.form(self.cell * psi1 * m.dx_vertex)
+        self._lumped = s._assemble(fem.form(psi1 * m.dx_vertex))
+        psi = ufl.TestFunction(s._P1)
+        self.f_shear = fem.form(corner_shear(velocity, psi, s.vol, s.ones, n, m))
+        count = s._assemble(fem.form((abs(n("+")[0]) * psi("+")[0] + abs(n("+")[1]) * psi("+")[1])
+                                     * m.dS_vertex))
+        self._count = np.where(count > 0, count, np.inf)
+
+    def set(self, mu: np.ndarray) -> None:
+        """Set the cell viscosity (local cells, Pa s) and its vertex mean."""
+        self.cell.x.array[:] = mu
+        self.vertex.x.array[:] = self.s._assemble(self.f_vertex) / self._lumped
+
+    def update_shear(self) -> None:
+        """The corner shear rates of the velocity's current state."""
+        self.shear.x.array[:] = self.s._assemble(self.f_shear) / self._count
+
+    def transport(self, u, v, g_centre, g_vertex, wall: float):
+        """:func:`fluid_transport` with this viscosity (a bilinear form).
+
+        ``g_centre``, ``g_vertex``: the mass fluxes (kg/m²/s); ``wall``: 2 no-slip, 0 slip.
+        """
+        s = self.s
+        return fluid_transport(u, v, g_centre, g_vertex, s.x_centre, s.vol, s.ones, self.cell,
+                               self.vertex, wall, self._n, s.m)
+
+    def transpose(self, v):
+        """:func:`transposed_stress` of the velocity with this viscosity (a linear form)."""
+        return transposed_stress(self.velocity, v, self.cell, self.vertex, self.shear, self._n,
+                                 self.s.m)
+
+
+class CellGradient:
+    """∂u_i/∂x_j of an RT velocity at the cell centres, as the FV's (``_cell_gradient``).
+
+    Normal derivatives from the cell's facets (exact on RTCF1), tangential ones central
+    differences of the cell-centre velocities (one-sided at walls), written as facet sums
+    ½ Σ_e (φ_other − φ_K) n_e/Δ⊥ normalised by the number of facets. Used by the k–ε
+    production (:mod:`femgran.fem.turbulence`) and the granular temperature of the collisional
+    stress (:mod:`femgran.fem.collisions`).
+
+    Args:
+        solver: the FEM solver.
+        velocity: the RT velocity (m²/s per facet; the field in m/s).
+    """
+
+    def __init__(self, solver, velocity):
+        s = solver
+        self.s, self.velocity = s, velocity
+        n, m = ufl.FacetNormal(s.mesh), s.m
+        W = s.g_centre.function_space
+        self._normal = fem.Function(W)
+        self._e_normal = fem.Expression(ufl.as_vector((velocity[0].dx(0), velocity[1].dx(1))),
+                                        W.element.interpolation_points)
+        self._uc = fem.Function(W)
+        r = ufl.TestFunction(W)
+        uc = self._uc
+        inv_len = abs(ufl.dot(s.ones("+"), n("+")))
+        dist = 0.5 * (s.vol("+") + s.vol("-")) * inv_len
+        self.f_tangential = fem.form(
+            0.5 * ((uc("-")[0] - uc("+")[0]) * n("+")[1] * (r("+")[0] + r("-")[0])
+                   + (uc("-")[1] - uc("+")[1]) * n("+")[0] * (r("+")[1] + r("-")[1]))
+            * inv_len / dist * m.dS)
+        count = s._assemble(fem.form(
+            (abs(n("+")[1]) * (r("+")[0] + r("-")[0]) + abs(n("+")[0]) * (r("+")[1] + r("-")[1]))
+            * inv_len * m.dS))
+        self._tangential_scale = np.where(count > 0, 2.0 / np.where(count > 0, count, 1.0), 0.0)
+
+    def __call__(self) -> np.ndarray:
+        """The gradient of the velocity's current state (local cells, (n, 2, 2), 1/s)."""
+        self._normal.interpolate(self._e_normal)
+        self._uc.interpolate(self.velocity)
+        tang = self.s._assemble(self.f_tangential) * self._tangential_scale
+        nrm, tang = self._normal.x.array.reshape(-1, 2), tang.reshape(-1, 2)
+        grad = np.zeros((nrm.shape[0], 2, 2))
+        grad[:, 0, 0], grad[:, 1, 1] = nrm[:, 0], nrm[:, 1]
+        grad[:, 0, 1], grad[:, 1, 0] = tang[:, 0], tang[:, 1]
+        return grad
+
+
 class _PairInverse:
     """Shell preconditioner: the exact inverse of the 2×2 diagonal block of every facet."""
 
@@ -222,25 +329,13 @@ class FluidPhase:
         m, n = s.m, ufl.FacetNormal(msh)
         v, uu = ufl.TestFunction(V), ufl.TrialFunction(V)
         wall = 2.0 if self.no_slip else 0.0
-        # viscosity μ0 (+ μT) of the cells and its vertex mean (the FV's corner values)
-        Q1 = fem.functionspace(msh, ("Q", 1))
-        psi1 = ufl.TestFunction(Q1)
-        self.mu_cell = fem.Function(Q)
-        self.mu_vertex = fem.Function(Q1)
-        self.shear = fem.Function(s._P1)  # (∂v0/∂x, ∂u0/∂y) at the vertices
-        self.f_mu_vertex = fem.form(self.mu_cell * psi1 * m.dx_vertex)
-        self._lumped_q1 = s._assemble(fem.form(psi1 * m.dx_vertex))
-        psi = ufl.TestFunction(s._P1)
-        self.f_shear = fem.form(corner_shear(self.u0, psi, s.vol, s.ones, n, m))
-        count = s._assemble(fem.form((abs(n("+")[0]) * psi("+")[0] + abs(n("+")[1]) * psi("+")[1])
-                                     * m.dS_vertex))
-        self._shear_count = np.where(count > 0, count, np.inf)
-        self.f_momentum0 = fem.form(fluid_transport(uu, v, self.g0_centre, self.g0_vertex,
-                                                    s.x_centre, s.vol, s.ones, self.mu_cell,
-                                                    self.mu_vertex, wall, n, m))
+        # viscosity μ0 (+ μT) of the cells, its vertex mean (the FV's corner values) and the
+        # corner shear of u0 (the lagged transposed stress)
+        self.viscous = StaggeredViscosity(s, self.u0)
+        self.f_momentum0 = fem.form(self.viscous.transport(uu, v, self.g0_centre,
+                                                           self.g0_vertex, wall))
         self.f_g0_vertex = fem.form(ufl.inner(self.g0, ufl.TestFunction(s._P1)) * m.dx_vertex)
-        self.f_transpose = fem.form(transposed_stress(self.u0, v, self.mu_cell, self.mu_vertex,
-                                                      self.shear, n, m))
+        self.f_transpose = fem.form(self.viscous.transpose(v))
         self.turbulence = None  # k–ε (physics.fluid = "k-epsilon"), femgran.fem.turbulence
         if scene.physics.fluid == "k-epsilon":
             from femgran.fem.turbulence import KEpsilon
@@ -458,7 +553,8 @@ class FluidPhase:
         self.g0_vertex.x.array[:] = s._assemble(self.f_g0_vertex) / s._lumped_p1
         bt0 = self._bt(self.p0.x.array[:nq])
         bt1 = self._bt(s.p.x.array[:nq])
-        self._predict(mass, m0, kappa, live, U_old, W_old, cbar, bt0, bt1)
+        coll = s.collisions.update() if s.collisions is not None else None
+        self._predict(mass, m0, kappa, live, U_old, W_old, cbar, bt0, bt1, coll)
         Uh = self._U - a1 * bt0 - b1 * bt1  # pressure-free
         Wh = self._W - a0 * bt0 - b0 * bt1
         uk, wk = U_old.copy(), W_old.copy()
@@ -562,11 +658,10 @@ class FluidPhase:
     # -- sub-steps --------------------------------------------------------------------------------
     def _set_viscosity(self, c) -> None:
         """μ0 (+ μT of the k–ε state for the fractions ``c``) in the cells and at the vertices."""
-        mu = np.full(self.mu_cell.x.array.shape, self.mu0)
+        mu = np.full(self.viscous.cell.x.array.shape, self.mu0)
         if self.turbulence is not None:
             mu = mu + self.turbulence.eddy_viscosity(c)
-        self.mu_cell.x.array[:] = mu
-        self.mu_vertex.x.array[:] = self.s._assemble(self.f_mu_vertex) / self._lumped_q1
+        self.viscous.set(mu)
 
     def _drag(self, sides) -> np.ndarray:
         """K (2.41–2.43) at the cell centres from the last step's slip; the mean at facets."""
@@ -581,8 +676,13 @@ class FluidPhase:
         k_from, k_to = self._cells_to_facets(k_cell)
         return 0.5 * (k_from + k_to)
 
-    def _predict(self, mass, m0, kappa, live, U_old, W_old, cbar, bt0, bt1) -> None:
-        """(ii–iii) the coupled predictors; sets ``_U``, ``_W`` (local, solid zero if not live)."""
+    def _predict(self, mass, m0, kappa, live, U_old, W_old, cbar, bt0, bt1,
+                 collisional=None) -> None:
+        """(ii–iii) the coupled predictors; sets ``_U``, ``_W`` (local, solid zero if not live).
+
+        ``collisional``: the solids' explicit collisional force (local array), or None; the
+        solids' transport form then holds the collisional conductances.
+        """
         s = self.s
         nv, dt, inner = s._nv, s.dt, s.inner
         A, A0 = s.A, self.A0
@@ -604,9 +704,11 @@ class FluidPhase:
         d0 = A0.getDiagonal().getArray(readonly=True).copy()
         d1 = A.getDiagonal().getArray(readonly=True).copy()
         self._pair.set(d0, d1, k_dt)
-        self.shear.x.array[:] = s._assemble(self.f_shear) / self._shear_count
+        self.viscous.update_shear()
         transpose = s._assemble(self.f_transpose)
         b1 = inner * (mass * (U_old / dt + s.gravity_flux) + cbar * bt0 + bt1)
+        if collisional is not None:  # the solids' explicit collisional force
+            b1 = b1 + collisional
         b0 = inner * (m0 * (W_old / dt + s.gravity_flux) + transpose + (1.0 - cbar) * bt0)
         r0, r1 = self._rhs.getNestSubVecs()
         r0.setArray(b0[:nv])

@@ -132,10 +132,12 @@ def check_supported(scene: Scene) -> None:
             " only in the fem backend, not with the tensor form's viscous step; use --set"
             " physics.coulomb=thesis --set numerics.fem.friction=projection"
         )
-    if scene.physics.collisions:
+    if scene.physics.collisions and viscous_rheology(scene):
         errors.append(
-            "physics.collisions: the collisional stress is not in the fem backend yet; use"
-            " --set physics.collisions=false"
+            "physics.collisions: the collisional stress runs with the thesis's Coulomb"
+            " projection only in the fem backend, not with the tensor form's viscous step; use"
+            " --set physics.collisions=false, or --set physics.coulomb=thesis --set"
+            " numerics.fem.friction=projection"
         )
     species = effective_species(scene)
     if len(species) > 1:
@@ -202,6 +204,11 @@ def check_supported(scene: Scene) -> None:
 def _species_errors(scene: Scene, species) -> list[str]:
     """What the fem backend's N-species path (:mod:`femgran.fem.species`) does not model."""
     errors = []
+    if scene.physics.collisions:
+        errors.append(
+            "physics.collisions: the collisional stress is monodisperse in the fem backend (as"
+            " in the fv); use --set physics.collisions=false with several species"
+        )
     if scene.physics.fluid in MOVING_FLUIDS:
         errors.append(
             f"physics.fluid: several species run dry or with buoyancy only in the fem backend"
@@ -372,8 +379,15 @@ class FEMSolver:
         psi = ufl.TestFunction(self._P1)
         self.f_g_vertex = fem.form(ufl.inner(self.G, psi) * m.dx_vertex)
         self.f_lumped_p1 = fem.form(ufl.inner(ufl.as_vector((1.0, 1.0)), psi) * m.dx_vertex)
-        self.f_momentum = fem.form(terms.momentum_transport(
-            uu, v, self.g_centre, self.g_vertex, self.x_centre, n, m))
+        self.collisions = None  # the collisional stress (physics.collisions), .collisions
+        if self.scene.physics.collisions:
+            from femgran.fem.collisions import CollisionalStress
+
+            self.collisions = CollisionalStress(self)
+            self.f_momentum = fem.form(self.collisions.transport(uu, v))
+        else:
+            self.f_momentum = fem.form(terms.momentum_transport(
+                uu, v, self.g_centre, self.g_vertex, self.x_centre, n, m))
         weights = terms.side_weights(c, self.u_k, n, self.c_star, PACKED)
         room = (self.c_star - c) / (self.c_star * self.dt)
         self.f_packing = fem.form(terms.packing_operator(pp, q, self.D, weights, self.scale, n, m))
@@ -621,7 +635,8 @@ class FEMSolver:
         sides = self._c_sides  # of c_old
         mass = self._face_mass(sides)
         self._mass_fluxes(sides, mass)
-        self._predict(mass)
+        source = self.collisions.update() if self.collisions is not None else None
+        self._predict(mass, source=source)
         t1 = time.perf_counter()
         tim["predictor"] = t1 - t0
         # SIMPLEC: velocity per unit pressure difference, exact for a uniform correction
@@ -717,11 +732,13 @@ class FEMSolver:
         self.g_centre.interpolate(self.G)
         self.g_vertex.x.array[:] = self._assemble(self.f_g_vertex) / self._lumped_p1
 
-    def _predict(self, mass, U_old=None, gravity_flux=None) -> None:
-        """(iii) (M/Δt + A(G)) Û = M (U°/Δt + I_h g), walls Û = 0.
+    def _predict(self, mass, U_old=None, gravity_flux=None, source=None) -> None:
+        """(iii) (M/Δt + A(G)) Û = M (U°/Δt + I_h g) + S, walls Û = 0.
 
         ``U_old`` and ``gravity_flux`` (local arrays) default to u and the solids' gravity; a
-        species of :class:`~femgran.fem.species.FEMMixture` passes its own.
+        species of :class:`~femgran.fem.species.FEMMixture` passes its own. ``source`` S: the
+        explicit collisional force (:meth:`.collisions.CollisionalStress.update`), or None;
+        with collisions A(G) holds their conductances.
         """
         U_old = self.u.x.array if U_old is None else U_old
         gravity_flux = self.gravity_flux if gravity_flux is None else gravity_flux
@@ -733,8 +750,10 @@ class FEMSolver:
         m_dt = (self.inner * mass / self.dt)[:nv]
         self._diag.setArray(m_dt)
         A.setDiagonal(self._diag, addv=PETSc.InsertMode.ADD_VALUES)
-        rhs = (self.inner * mass * (U_old / self.dt + gravity_flux))[:nv]
-        self._rhs.setArray(rhs)
+        rhs = self.inner * mass * (U_old / self.dt + gravity_flux)
+        if source is not None:
+            rhs = rhs + source
+        self._rhs.setArray(rhs[:nv])
         self.ksp.solve(self._rhs, self._sol)
         reason = self.ksp.getConvergedReason()
         if reason < 0:
@@ -807,12 +826,16 @@ class FEMSolver:
 
     def _correction(self, p_owned: np.ndarray) -> np.ndarray:
         """SIMPLEC velocity correction D Bᵀp of the owned pressures (local array)."""
+        return self.D.x.array * self._bt(p_owned)
+
+    def _bt(self, p_owned: np.ndarray) -> np.ndarray:
+        """Bᵀp per facet for the owned cell pressures (Pa): the force −ΔV ∇p (local array)."""
         self._p_work.x.array[: self._nq] = p_owned
         self._p_work.x.scatter_forward()
         self.B.multTranspose(self._p_work.x.petsc_vec, self._bt_p)
         self._work_v.x.array[: self._nv] = self._bt_p.getArray(readonly=True)
         self._work_v.x.scatter_forward()
-        return self.D.x.array * self._work_v.x.array
+        return self._work_v.x.array.copy()
 
     # -- checks ---------------------------------------------------------------------------------
     def _check(self) -> None:

@@ -32,6 +32,7 @@ from femgran.closures.turbulence import (
     k_source,
     shear_production,
 )
+from femgran.fem.fluid import CellGradient
 from femgran.fem.lcp import set_options
 from femgran.fv.solver import SolverDiverged
 from femgran.fv.turbulence import K_SEED
@@ -92,23 +93,8 @@ class KEpsilon:
         set_options(prefix, OPTIONS, ksp.setFromOptions)
         ksp.setInitialGuessNonzero(True)
         self.ksp = ksp
-        # the velocity gradient at the cell centres
-        W = s.g_centre.function_space
-        self._normal = fem.Function(W)
-        u0 = fluid.u0
-        self._e_normal = fem.Expression(ufl.as_vector((u0[0].dx(0), u0[1].dx(1))),
-                                        W.element.interpolation_points)
-        self._uc = fem.Function(W)
-        r = ufl.TestFunction(W)
-        uc = self._uc
-        self.f_tangential = fem.form(
-            0.5 * ((uc("-")[0] - uc("+")[0]) * n("+")[1] * (r("+")[0] + r("-")[0])
-                   + (uc("-")[1] - uc("+")[1]) * n("+")[0] * (r("+")[1] + r("-")[1]))
-            * inv_len / dist * m.dS)
-        count = s._assemble(fem.form(
-            (abs(n("+")[1]) * (r("+")[0] + r("-")[0]) + abs(n("+")[0]) * (r("+")[1] + r("-")[1]))
-            * inv_len * m.dS))
-        self._tangential_scale = np.where(count > 0, 2.0 / np.where(count > 0, count, 1.0), 0.0)
+        # the velocity gradient at the cell centres, as the FV's
+        self._gradient = CellGradient(s, fluid.u0)
         self._work_q = fem.Function(Q)
 
     # ------------------------------------------------------------------------------------------
@@ -131,15 +117,7 @@ class KEpsilon:
 
     def gradient(self) -> np.ndarray:
         """∂u0_i/∂x_j at the cell centres (local cells, (n, 2, 2), 1/s), as the FV's."""
-        fl = self.fluid
-        self._normal.interpolate(self._e_normal)
-        self._uc.interpolate(fl.u0)
-        tang = self.s._assemble(self.f_tangential) * self._tangential_scale
-        nrm, tang = self._normal.x.array.reshape(-1, 2), tang.reshape(-1, 2)
-        grad = np.zeros((nrm.shape[0], 2, 2))
-        grad[:, 0, 0], grad[:, 1, 1] = nrm[:, 0], nrm[:, 1]
-        grad[:, 0, 1], grad[:, 1, 0] = tang[:, 0], tang[:, 1]
-        return grad
+        return self._gradient()
 
     def step(self, c_old, sides_old) -> None:
         """(x) Advance k and ε by Δt with the new velocities of both phases.

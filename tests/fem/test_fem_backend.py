@@ -28,11 +28,12 @@ def no_mesh(monkeypatch):
 
 
 @pytest.mark.parametrize("name, overrides, message", [
-    ("set1", [], "physics.collisions: the collisional stress"),
+    ("set1", ["physics.fluid=none", "physics.coulomb=tensor",
+              "numerics.fem.friction=regularised"],
+     "physics.collisions: the collisional stress runs with the thesis's Coulomb projection"),
     ("set1", ["physics.collisions=false", "physics.coulomb=tensor",
               "numerics.fem.friction=regularised"],
      "physics.fluid: 'k-epsilon' runs with the thesis's Coulomb projection only"),
-    ("set1", ["physics.fluid=none"], "physics.collisions: the collisional stress"),
     ("set1", DRY[:2] + ["numerics.fem.friction=regularised"],
      "numerics.fem.friction: only 'projection'"),
     ("set1", DRY[:2] + ["physics.coulomb=tensor"],
@@ -47,7 +48,7 @@ def no_mesh(monkeypatch):
                         "numerics.fem.friction=regularised"],
      "numerics.fem.friction: several species need the thesis's friction projection"),
     ("A1.1", ["physics.fluid=none", "physics.collisions=true"],
-     "physics.collisions: the collisional stress"),
+     "physics.collisions: the collisional stress is monodisperse in the fem backend"),
     ("set1", DRY + ["numerics.fem.element=taylor-hood"], "numerics.fem.element"),
     ("set1", DRY + ["boundary.solid_wall=no-slip"], "boundary.solid_wall: 'no-slip'"),
     ("set1", DRY + ["numerics.fem.petsc_options={viscous={ksp_type='cg'}}"],
