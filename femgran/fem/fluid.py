@@ -4,7 +4,7 @@ One solid species in a Newtonian fluid that fills the closed box, c0 = 1 − c, 
 :mod:`femgran.fv.fluid` step for step on the RTCF1 / DQ0 scheme of :mod:`femgran.fem.solver`:
 
     ∂(ρ0 u0)/∂t + ∇·(ρ0 u0 u0) = ρ0 g − c0 ∇p0 + ∂_j[μ0 (∂_j u0i + ∂_i u0j)] − K (u0 − u)   (2.26)
-    ∂(ρ u)/∂t + ∇·(ρ u u)     = ρ g − ∇p + Coulomb − c ∇p0 + K (u0 − u)                   (2.27)
+    ∂(ρ u)/∂t + ∇·(ρ u u)     = ρ g − ∇p + Coulomb (+ collisional) − c ∇p0 + K (u0 − u)   (2.27)
 
 with ρ0 = c0 γ0, ρ = c γ and K the drag function of the thesis (2.41–2.43,
 :func:`femgran.closures.drag.drag_function`). The fluid velocity u0 is a second RTCF1 field

@@ -20,7 +20,10 @@ One time step mirrors :mod:`femgran.fv.solver` (thesis §3.2, steps (i)–(xi)):
       (M/Δt + A(G)) Û = M (U°/Δt + I_h g),
 
       with the lumped facet mass M_e = ρ_e ΔV_e/|e|² (vertex quadrature of the RT mass),
-      ρ_e the mean density γc of the two cells beside e, floored at 10⁻⁶ γ c*;
+      ρ_e the mean density γc of the two cells beside e, floored at 10⁻⁶ γ c*; with
+      ``physics.collisions`` the collisional stress (2.21–2.24, :mod:`femgran.fem.collisions`)
+      of the last step's velocities: Patankar conductances of μ_c in A(G), its transposed part
+      and −∇p_c on the right;
 (vi)  **the packing switch** as the LCP p >= 0 ⊥ (c* − c)ΔV/(c*Δt) + Σ_e ω_{K,e} U_e(p) >= 0
       with the SIMPLEC correction U = Û + D Bᵀp, D_e = Δt/M_e, B the DQ0 × RT divergence
       (``div(u) q dx``) and donor weights per side of each facet (:func:`~femgran.fem.terms.

@@ -440,15 +440,6 @@ class FEMMixture(FEMSolver):
         return info
 
     # -- sub-steps --------------------------------------------------------------------------------
-    def _bt(self, p_owned: np.ndarray) -> np.ndarray:
-        """Bᵀp of owned cell values (local RT array, ghosts updated)."""
-        self._p_work.x.array[: self._nq] = p_owned
-        self._p_work.x.scatter_forward()
-        self.B.multTranspose(self._p_work.x.petsc_vec, self._bt_p)
-        self._work_v.x.array[: self._nv] = self._bt_p.getArray(readonly=True)
-        self._work_v.x.scatter_forward()
-        return self._work_v.x.array.copy()
-
     def _response(self, a: int, bt_own: np.ndarray, bt_total: np.ndarray) -> np.ndarray:
         """Pressure correction of species a, Dα (c0 Bᵀpα + c̄α BᵀP) (2.38), local array."""
         return self._k_own[a].x.array * bt_own + self._k_cross[a].x.array * bt_total
