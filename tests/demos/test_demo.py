@@ -237,7 +237,9 @@ def test_demo_refuses_what_the_backend_does_not_model_before_writing(tmp_path):
     out = tmp_path / "d"
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        code = main(["demo", "--backend", "fem", "--out", str(out)])  # set1 has collisions
+        # set1 has collisions and k–ε air, which the fem backend's tensor form does not model
+        code = main(["demo", "--backend", "fem", "--set", "physics.coulomb=tensor", "--set",
+                     "numerics.fem.friction=regularised", "--out", str(out)])
     assert code == 2
-    assert "physics.collisions" in err.getvalue()
+    assert "physics.collisions" in err.getvalue() and "physics.fluid" in err.getvalue()
     assert not out.exists()

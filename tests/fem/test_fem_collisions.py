@@ -142,6 +142,32 @@ def test_several_species_and_the_tensor_form_with_collisions_are_refused():
                                             "numerics.fem.friction=regularised"]))
 
 
+@pytest.mark.slow
+def test_default_scene_to_rest_fem_against_fv():
+    """The default scene (set 1: a = 3, k–ε air, friction, collisions) at the demo's resolution
+    (``femgran demo``: 2 cm cells, Δt = 5 ms for both backends) to rest: front curve within 5 %
+    of h0 (the rung) and 1 mm, runout and u_F within 1 %, the same time to rest. Measured
+    (``femgran demo --backend fem --set numerics.fem.dt=0.005`` against ``femgran demo``): front
+    curves within 1.1e-4 m, runout 4.689 / 4.688 x0, u_F 1.283 / 1.284 m/s, both at rest at
+    1.55 s after 315 steps. (At the FEM's default Δt = 1 ms both give runout 4.82 x0 and u_F
+    1.44 m/s, front curves within 5.8e-6 m; the FEM comes to rest at 1.20 s, the FV at 1.00 s:
+    the FEM's last cells creep at 1 cm/s for longer.)"""
+    from femgran.cli import DEMO_RESOLUTION
+    from femgran.run import run
+
+    s = scenes.resolve("set1", [*DEMO_RESOLUTION, "numerics.fem.dt=0.005",
+                                "output.paraview=false", "output.png=false"])
+    assert s.physics.collisions and s.physics.fluid == "k-epsilon" and s.physics.friction
+    fe, fv = run(s, backend="fem"), run(s, backend="fv")
+    assert fe.status == fv.status == "completed"
+    n = min(len(fe.series["t"]), len(fv.series["t"]))
+    gap = np.abs(fe.series["x_front"][:n] - fv.series["x_front"][:n])
+    assert gap.max() < 0.05 * s.h0 and gap.max() < 1e-3, gap.max()
+    for key in ("runout", "front_speed_max"):
+        assert fe.summary[key] == pytest.approx(fv.summary[key], rel=1e-2), key
+    assert fe.summary["time_to_rest"] == pytest.approx(fv.summary["time_to_rest"], abs=0.03)
+
+
 SCRIPT = textwrap.dedent(
     """
     import json
