@@ -16,9 +16,11 @@ Measured when these tests were written (``pytest tests/fem/test_fem_collisions.p
 - k–ε air with Coulomb friction, 80 steps: front 1.1e-6 m, corner pressure 3.1e-3 relative
   (5 Pa), velocities 3.0e-4 m/s. This is not the collisional stress: without it the same
   comparison gives 2.9e-6 m, 12 Pa (6e-3 relative) and 3.5e-4 m/s. In air the FEM and FV fluid
-  steps with friction part at step 5, where the FEM takes 4 iterations of step (xi) and the FV
-  3 (with velocity changes that agreed to 1e-7 until then; the cause is not traced yet), and
-  stay apart at this level;
+  steps with friction part at step 5 (laminar too): in the third iteration of step (xi) a face
+  whose velocity hovers about zero changes its donor in the FEM and not in the FV (the donor
+  mismatch 2.4e-12 against 0, MIXTURE_TOL = 1e-12), so the FEM takes a fourth iteration — a
+  discrete event decided at the level of the friction VI's diagonal shift (FEM 1e-9, FV 1e-12),
+  after which the two stay apart at this level;
 - with collisions off the front at 0.3 s (dry) is 1.9 mm further out, and at 0.2 s (k–ε) 1.5
   mm further out: the collisional stress slows the front by much more than the tolerances.
 """
