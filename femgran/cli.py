@@ -147,7 +147,8 @@ def cmd_mesh(args) -> int:
 
 #: The demo's resolution, applied before the user's ``--set``: 2 cm cells, the default scene to
 #: rest in about 30 s with the FV backend on one core (``make demo``).
-DEMO_RESOLUTION = ("numerics.fv.dx=0.02", "numerics.fv.dt=0.005", "numerics.fem.h=0.02")
+DEMO_RESOLUTION = ("numerics.fv.dx=0.02", "numerics.fv.dt=0.005", "numerics.fem.h=0.02",
+                   "numerics.fem.dt=0.005")
 
 
 def cmd_demo(args) -> int:
