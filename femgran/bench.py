@@ -293,8 +293,8 @@ DRY = ("physics.fluid=none", "physics.collisions=false")
 def speed_specs(backend: str = "all", ranks: Iterable[int] = (1, 2)) -> list[RunSpec]:
     """Thesis set 1, a = 3, at the thesis's resolution to t = 1.5 s (issues 3 and 4).
 
-    FV: the scene as given (set1: air with k–ε and the collisional stress) and dry; FEM: dry
-    (the FEM backend has no fluid yet), on each of ``ranks``.
+    Both backends: the scene as given (set1: air with k–ε and the collisional stress) and dry;
+    the FEM on each of ``ranks``.
     """
     h, dt = 7.14e-3, 2.5e-3
     specs: list[RunSpec] = []
@@ -310,6 +310,12 @@ def speed_specs(backend: str = "all", ranks: Iterable[int] = (1, 2)) -> list[Run
     if backend in ("fv", "all"):  # the longest last
         specs.append(dataclasses.replace(fv, method="fv projection (scene physics)",
                                          overrides=SPEED_OVERRIDES + fv.overrides))
+    if backend in ("fem", "all"):
+        for n in ranks:
+            s = make_spec("fem rt0-dg0 thesis projection", h, dt, ranks=n)
+            specs.append(dataclasses.replace(
+                s, method="fem rt0-dg0 thesis projection (scene physics)",
+                overrides=SPEED_OVERRIDES + s.overrides))
     return specs
 
 

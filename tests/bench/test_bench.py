@@ -212,10 +212,11 @@ def test_cli_lists_the_speed_campaign(capsys):
 
     assert main(["bench", "speed", "--backend", "fem", "--ranks", "1", "2", "--list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 2
+    assert len(lines) == 4  # dry and with the scene's physics (k–ε air, collisions), 1 and 2 ranks
     assert all("numerics.fem.h=0.00714" in ln and "numerics.fem.dt=0.0025" in ln
                for ln in lines)
-    assert lines[1].split()[0].endswith("-n2")
+    assert [ln.split()[0][-3:] for ln in lines] == ["-n1", "-n2"] * 2
+    assert sum("physics.fluid=none" in ln for ln in lines) == 2
 
 
 def test_reuse_keeps_a_finished_run(tiny_campaign):
