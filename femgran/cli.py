@@ -73,7 +73,8 @@ def describe_scene(s: Scene) -> str:
     lines = [
         f"# {s.name}: {s.description}",
         f"# column x0 = {s.x0:g} m, h0 = {s.h0:g} m, a = {s.aspect_ratio:g}; channel"
-        f" {g.length:g} m x {g.height:g} m" + (f", {g.slope:g} deg reach" if g.slope else ""),
+        f" {g.length:g} m x {g.height:g} m" + (f", {g.slope:g} deg reach" if g.slope else "")
+        + (f", rotated {g.rotation:g} deg with its gravity (lab frame)" if g.rotation else ""),
         f"# reduced gravity g' = {s.reduced_gravity:.4g} m/s^2; fluid model: {s.physics.fluid}",
         f"# simulated species: {', '.join(sp.name for sp in effective_species(s))}",
         f"# FV grid {nx} x {ny} = {nx * ny} cells (dx = {fv.dx:g} m, dt = {fv.dt:g} s)",

@@ -97,6 +97,10 @@ class Geometry:
     gravity_angle: float = rule(
         0.0, gt=-60, lt=60, unit="deg", doc="tilt of gravity (a sloped bed by rotated gravity)"
     )
+    rotation: float = rule(
+        0.0, gt=-45, lt=45, unit="deg",
+        doc="lab frame turned by θ: mesh and gravity rotated about the origin (fem only)",
+    )
     mesh: str = rule("quad", choices=MESH_KINDS, doc="FEM mesh kind")
     refine: float = rule(1.0, ge=1, le=64, doc="size reduction near bed and column (unstructured)")
 

@@ -51,32 +51,41 @@ __all__ = ["LinkFriction", "Overburden", "SHIFT", "link_jump", "link_length"]
 SHIFT = 1.0e-9
 
 
-def _tangent_sign(n):
-    """Tangent of a facet and the sign that orders its two sides lower/left → upper/right."""
+def _tangent_sign(n, frame=None):
+    """Tangent of a facet, its channel-frame tangent and the sign that orders its two sides.
+
+    The sign orders the sides lower/left → upper/right of the channel. ``frame`` is R of
+    ``geometry.rotation`` (lab = R · channel; None: the unrotated channel): the links are those
+    of the channel's own grid, so their components (ψ·Rᵀt) and sides follow the mesh.
+    """
     t = ufl.as_vector((-n[1], n[0]))
-    return t, n[0] + n[1]  # axis-aligned facets: n = ±e_x or ±e_y
+    if frame is None:
+        return t, t, n[0] + n[1]  # axis-aligned facets: n = ±e_x or ±e_y
+    rt = ufl.as_matrix(np.asarray(frame, dtype=float).T.tolist())
+    nc = ufl.dot(rt, n)
+    return t, ufl.dot(rt, t), nc[0] + nc[1]
 
 
-def link_jump(u, psi, m):
+def link_jump(u, psi, m, frame=None):
     """Bilinear form of Σ_links (upper/right − lower/left tangential velocity) ψ · |e|/2.
 
     Interior facets at their end points (``dS_vertex``): the tangential component of u on each
     side picks the facet of that side's cell through the vertex; exterior facets: the wall
-    side is at rest.
+    side is at rest. ``frame``: see :func:`_tangent_sign`.
     """
     n = ufl.FacetNormal(u.ufl_function_space().mesh)
-    t, s = _tangent_sign(n("+"))
-    interior = s * ufl.dot(u("-") - u("+"), t) * ufl.dot(psi("+"), t) * m.dS_vertex
-    te, se = _tangent_sign(n)
-    exterior = -se * ufl.dot(u, te) * ufl.dot(psi, te) * m.ds_vertex
+    t, tc, s = _tangent_sign(n("+"), frame)
+    interior = s * ufl.dot(u("-") - u("+"), t) * ufl.dot(psi("+"), tc) * m.dS_vertex
+    te, tce, se = _tangent_sign(n, frame)
+    exterior = -se * ufl.dot(u, te) * ufl.dot(psi, tce) * m.ds_vertex
     return interior + exterior
 
 
-def link_length(psi, m):
+def link_length(psi, m, frame=None):
     """Linear form of the interface length of every link, Σ |e|/2 over its facets (m)."""
     n = ufl.FacetNormal(psi.ufl_function_space().mesh)
-    t, _ = _tangent_sign(n("+"))
-    te, _ = _tangent_sign(n)
+    _, t, _ = _tangent_sign(n("+"), frame)
+    _, te, _ = _tangent_sign(n, frame)
     # (ψ·t)² at the vertices, written linearly in ψ: the Q1 basis is one at its own vertex
     return (ufl.dot(psi("+"), ufl.as_vector((t[0] ** 2, t[1] ** 2))) * m.dS_vertex
             + ufl.dot(psi, ufl.as_vector((te[0] ** 2, te[1] ** 2))) * m.ds_vertex)
@@ -116,17 +125,21 @@ class LinkFriction:
         tan_phi, tan_phi_wall: internal and wall friction coefficients.
         prefix, options, tol: PETSc options prefix and options of the VI, accepted natural
             residual (m/s).
+        frame: R of ``geometry.rotation`` (None: unrotated). The links are those of the
+            channel's grid (the component ψ·Rᵀt), so the projection follows the mesh and a
+            rotated channel gives the unrotated answer by construction.
     """
 
     def __init__(self, space, V, bc, m, facet_tags, tan_phi: float, tan_phi_wall: float,
-                 prefix: str, options: dict | None, tol: float):
+                 prefix: str, options: dict | None, tol: float, frame=None):
         self.space = space
         mesh = space.mesh
         psi = ufl.TestFunction(space)
         u = ufl.TrialFunction(V)
-        self.C = dolfinx.fem.petsc.assemble_matrix(fem.form(link_jump(u, psi, m)), bcs=[bc])
+        self.C = dolfinx.fem.petsc.assemble_matrix(fem.form(link_jump(u, psi, m, frame)),
+                                                   bcs=[bc])
         self.C.assemble()
-        length = dolfinx.fem.petsc.assemble_vector(fem.form(link_length(psi, m)))
+        length = dolfinx.fem.petsc.assemble_vector(fem.form(link_length(psi, m, frame)))
         length.ghostUpdate(PETSc.InsertMode.ADD_VALUES, PETSc.ScatterMode.REVERSE)
         self.length = length.getArray(readonly=True).copy()  # owned, per link (m)
         inv = self.C.createVecLeft()

@@ -4,6 +4,12 @@ The FEM scheme integrates over interior facets (``dS``: donor-cell fluxes, the p
 the transverse momentum fluxes), so a facet on a process boundary must see both of its cells:
 the mesh is distributed with ``GhostMode.shared_facet``. On one rank it is the plain mesh.
 
+A scene's ``geometry.rotation`` θ turns the whole channel about the origin once it is built
+(:func:`rotation_matrix`): the same physical problem in a lab frame turned by θ (the solver
+rotates gravity with it). Everything that reads the structured grid — the column bins, the
+overburden rows, the corner cell, the initial column, the diagnostics — then works in the
+channel's own coordinates Rᵀx (:func:`channel_coordinates`).
+
 It also holds :class:`ColumnBins`, the regular x grid on which the deposit profile
 h(x) = ∫ c dy / c* is sampled.
 """
@@ -19,20 +25,38 @@ from mpi4py import MPI
 
 from femgran import meshing
 
-__all__ = ["ColumnBins", "channel_mesh"]
+__all__ = ["ColumnBins", "channel_coordinates", "channel_mesh", "rotation_matrix"]
 
 
-def channel_mesh(spec: meshing.ChannelSpec, comm: MPI.Comm) -> dolfinx.io.gmsh.MeshData:
+def rotation_matrix(degrees: float) -> np.ndarray:
+    """R(θ), the 2 × 2 rotation by θ (deg, counter-clockwise): lab = R · channel."""
+    a = math.radians(degrees)
+    return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+
+
+def channel_coordinates(x: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Channel coordinates Rᵀx of lab points ``x`` (rows (x, y) or (x, y, z); m), shape (n, 2)."""
+    return np.asarray(x)[:, :2] @ frame
+
+
+def channel_mesh(spec: meshing.ChannelSpec, comm: MPI.Comm, rotation: float = 0.0
+                 ) -> dolfinx.io.gmsh.MeshData:
     """The channel of ``spec`` distributed with shared-facet ghosts (collective).
 
     Args:
         spec: The channel (validated by :func:`femgran.meshing.create_mesh`).
         comm: Communicator of the mesh.
+        rotation: ``geometry.rotation`` θ (deg): the node coordinates x are replaced by R(θ)x
+            before anything uses them (the facet tags are topological and stay right).
 
     Returns:
         DOLFINx mesh data with ``mesh`` and ``facet_tags`` (:data:`femgran.meshing.TAGS`).
     """
-    return meshing.create_mesh(spec, comm, ghost_mode=dolfinx.mesh.GhostMode.shared_facet)
+    data = meshing.create_mesh(spec, comm, ghost_mode=dolfinx.mesh.GhostMode.shared_facet)
+    if rotation != 0.0:
+        x = data.mesh.geometry.x  # owned and ghost nodes: the rotation is local to each rank
+        x[:, :2] = x[:, :2] @ rotation_matrix(rotation).T
+    return data
 
 
 class ColumnBins:

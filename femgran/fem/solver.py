@@ -39,7 +39,16 @@ grains above; it is repeated with (vi) in the iterations of step (xi). With
 ``physics.coulomb = "tensor"`` and ``numerics.fem.friction = "regularised"`` it is replaced by
 the **frame-indifferent rheology** as an implicit viscous step (:mod:`femgran.fem.viscous`):
 τ = 2ηD(u), η = (c/c*) clip(μ p/|γ̇|_reg, η_min, η_max) with μ = tan φ or μ(I), Picard-lagged
-from the last iterate of step (xi), and Coulomb walls as a boundary term of the same law.
+from the last iterate of step (xi), and Coulomb walls as a boundary term of the same law. With
+``physics.coulomb = "thesis"`` and the regularised friction the same step carries the thesis's
+component form in the lab frame (off-diagonal components only, τ_01 = μ p G_01/√(G_01² + δ²)),
+which is not frame-indifferent.
+
+``geometry.rotation`` θ turns the mesh about the origin (:func:`femgran.fem.mesh.channel_mesh`)
+and gravity with it (R(θ)·g): the same problem in a lab frame turned by θ. The forms are written
+with the lab coordinates; the structured helpers (column bins, overburden rows, corner cell,
+initial column, diagnostics) use the channel's own coordinates Rᵀx of the cell centres, so the
+diagnostics compare with the unrotated run. The VTX output is in the lab frame.
 
 Solvers never print or open files: :meth:`FEMSolver.step` returns a
 :class:`~femgran.fv.solver.StepInfo` and raises :class:`~femgran.fv.solver.SolverDiverged`.
@@ -62,7 +71,7 @@ from femgran.closures.kinetic import viscosity_floor
 from femgran.fem import terms
 from femgran.fem.friction import LinkFriction, Overburden, wall_friction
 from femgran.fem.lcp import BoundedVI, set_options
-from femgran.fem.mesh import ColumnBins, channel_mesh
+from femgran.fem.mesh import ColumnBins, channel_coordinates, channel_mesh, rotation_matrix
 from femgran.fem.viscous import ViscousStep, cell_above, rheology_pressure
 from femgran.fv.solver import (
     BOUNDS_TOL,
@@ -93,6 +102,11 @@ MAX_ITERATIONS = 50
 PICARD_ITERATIONS = 3
 #: Speeds below this after the viscous step are round-off of its direct solve (m/s).
 ROUND_OFF_SPEED = 1.0e-12
+#: Facet fluxes of a constant field below this fraction of |v||e| are round-off of the mesh
+#: coordinates (:meth:`FEMSolver._flux_of`): gmsh's facets are tilted by up to ~1e-12
+#: (measured on the 2 cm channel: fluxes of 1.3e-12 |g||e| on vertical facets), a rotation adds
+#: 1e-16.
+ROUND_OFF_FLUX = 1.0e-10
 #: Speed diagnostics count facets whose donor holds more than this fraction of c*.
 MOVING = 0.01
 
@@ -132,6 +146,12 @@ def check_supported(scene: Scene) -> None:
             " only in the fem backend, not with the tensor form's viscous step; use --set"
             " physics.coulomb=thesis --set numerics.fem.friction=projection"
         )
+    if scene.physics.fluid in MOVING_FLUIDS and scene.geometry.rotation != 0:
+        errors.append(
+            f"geometry.rotation: the fem backend's moving fluid ({scene.physics.fluid!r}) runs"
+            " on the unrotated channel only; use geometry.rotation=0 (geometry.gravity_angle"
+            " tilts gravity), or physics.fluid=buoyancy"
+        )
     if scene.physics.collisions:
         errors.append(
             "physics.collisions: the collisional stress is not in the fem backend yet; use"
@@ -142,8 +162,8 @@ def check_supported(scene: Scene) -> None:
         errors += _species_errors(scene, species)
     if scene.physics.rheology != "coulomb" and not viscous_rheology(scene):
         errors.append(
-            f"physics.rheology: {scene.physics.rheology!r} needs the tensor form with the"
-            " regularised friction in the fem backend: --set physics.coulomb=tensor --set"
+            f"physics.rheology: {scene.physics.rheology!r} needs the regularised friction in"
+            " the fem backend: --set physics.coulomb=tensor --set"
             " numerics.fem.friction=regularised (or physics.rheology=coulomb)"
         )
     if scene.geometry.mesh != "quad":
@@ -169,18 +189,13 @@ def check_supported(scene: Scene) -> None:
             "boundary.solid_wall: 'no-slip' needs the friction projection, not in the fem"
             " backend yet; use --set boundary.solid_wall=free-slip"
         )
-    tensor = viscous_rheology(scene)
-    if sp is not None and any(wall_friction(scene)) and not tensor:
-        if num.friction != "projection":
-            errors.append(
-                f"numerics.fem.friction: only 'projection' is implemented for the thesis's"
-                f" component form, got {num.friction!r}; the regularised (viscous) friction is"
-                " the tensor form's: --set physics.coulomb=tensor"
-            )
+    # the thesis's component form runs as the projection along the mesh links or, regularised,
+    # as the lab-frame viscous step (femgran.fem.viscous); the tensor form only regularised
+    if sp is not None and any(wall_friction(scene)) and not viscous_rheology(scene):
         if scene.physics.coulomb != "thesis":
             errors.append(
-                f"physics.coulomb: the fem backend has the thesis's component form only with"
-                f" numerics.fem.friction='projection', got {scene.physics.coulomb!r}; use --set"
+                f"physics.coulomb: the fem backend's friction projection is the thesis's"
+                f" component form only, got {scene.physics.coulomb!r}; use --set"
                 " physics.coulomb=thesis, or the tensor form with --set"
                 " numerics.fem.friction=regularised"
             )
@@ -218,9 +233,12 @@ def _species_errors(scene: Scene, species) -> list[str]:
 
 
 def viscous_rheology(scene: Scene) -> bool:
-    """Whether a scene runs the tensor form as an implicit viscous step (:mod:`.viscous`)."""
-    return (scene.physics.coulomb == "tensor"
-            and scene.numerics.fem.friction == "regularised")
+    """Whether a scene runs its Coulomb form as an implicit viscous step (:mod:`.viscous`).
+
+    ``numerics.fem.friction = "regularised"``: the tensor form, or the thesis's component form
+    in the lab frame (``physics.coulomb``).
+    """
+    return scene.numerics.fem.friction == "regularised"
 
 
 def _options(scene: Scene, substep: str) -> tuple[str, dict]:
@@ -269,6 +287,8 @@ class FEMSolver:
         # weight c (γ − γ0) g (thesis 2.9 with u0 = 0, no drag); the inertia stays γ c
         fluid = scene.physics.fluid
         buoy = scene.fluid.density / self.gamma if fluid == "buoyancy" else 0.0
+        # gx, gy and the weight's components are in the channel's own frame (the structured
+        # helpers read them); the lab frame of geometry.rotation θ has R(θ)·g (self.frame)
         self.gx = g * math.sin(alpha) * (1.0 - buoy)
         self.gy = -g * math.cos(alpha) * (1.0 - buoy)
         # the gravity of the grains' weight (potential energy, overburden, bed-link load): the
@@ -277,8 +297,9 @@ class FEMSolver:
         self.weight_gx, self.weight_gy = self.gx * red, self.gy * red
         self.t, self.n = 0.0, 0
 
+        self.frame = rotation_matrix(scene.geometry.rotation)
         self.spec = channel_spec(scene)
-        meshdata = channel_mesh(self.spec, comm)
+        meshdata = channel_mesh(self.spec, comm, scene.geometry.rotation)
         self.mesh = meshdata.mesh
         msh = self.mesh
         self.V = fem.functionspace(msh, ("RTCF", 1))
@@ -319,9 +340,10 @@ class FEMSolver:
         """Replace the volume fraction by ``fraction(x, y)`` at the cell centres (m → 1).
 
         For initial states the scene cannot describe (a heap, a layer with a cut cell); the
-        mass and energy references of the checks are taken anew.
+        mass and energy references of the checks are taken anew. (x, y) are the channel's own
+        coordinates (those of an unrotated channel, whatever ``geometry.rotation``).
         """
-        self.c.interpolate(lambda x: np.asarray(fraction(x[0], x[1]), dtype=float))
+        self.c.interpolate(lambda x: np.asarray(fraction(*self._channel_points(x)), dtype=float))
         self._reference_state()
 
     # ------------------------------------------------------------------------------------------
@@ -343,7 +365,8 @@ class FEMSolver:
         self.x_centre.interpolate(lambda x: x[:2])
         self.vol = fem.Function(Q)  # |K| (m^2)
         self.scale = fem.Function(Q)  # Δt/|K|: LCP rows in fractions of c* per step
-        self.c.interpolate(lambda x: initial_fractions(self.scene, x[0], x[1])[0])
+        self.c.interpolate(
+            lambda x: initial_fractions(self.scene, *self._channel_points(x))[0])
         self._work_v = fem.Function(V)
         self._p_work = fem.Function(Q)
         self._P1 = P1
@@ -384,8 +407,8 @@ class FEMSolver:
         self.f_volume = fem.form(q * m.dx)
         self.f_mass = fem.form(self.gamma * c * m.dx)
         x = ufl.SpatialCoordinate(self.mesh)
-        self.f_potential = fem.form(
-            -self.gamma * c * (self.weight_gx * x[0] + self.weight_gy * x[1]) * m.dx)
+        wx, wy = self.lab((self.weight_gx, self.weight_gy))
+        self.f_potential = fem.form(-self.gamma * c * (wx * x[0] + wy * x[1]) * m.dx)
 
     def _build_geometry(self) -> None:
         V = self.V
@@ -408,11 +431,10 @@ class FEMSolver:
         lumped.scatter_reverse(dolfinx.la.InsertMode.add)
         lumped.scatter_forward()
         self._lumped_p1 = lumped.array.copy()
-        g = fem.Function(V)
-        g.interpolate(lambda x: np.vstack([np.full_like(x[0], self.gx),
-                                           np.full_like(x[0], self.gy)]))
-        self.gravity_flux = g.x.array * self.inner  # ∫_e g·n ds
-        xc = self.x_centre.x.array.reshape(-1, 2)[: self._nq]
+        self.gravity_flux = self._flux_of(self.lab((self.gx, self.gy)))  # ∫_e g·n ds
+        # the structured helpers (bins, overburden rows, corner, diagnostics) read the
+        # channel's own coordinates Rᵀx of the cell centres
+        xc = channel_coordinates(self.x_centre.x.array.reshape(-1, 2)[: self._nq], self.frame)
         self._xc = xc
         self.bins = ColumnBins(self.spec.length, self.spec.h, xc[:, 0], self.comm)
         self.B = dolfinx.fem.petsc.assemble_matrix(self.f_divergence)
@@ -443,7 +465,7 @@ class FEMSolver:
         prefix, opts = _options(self.scene, "friction")
         self.friction = LinkFriction(self._P1, self.V, self.bc, self.m, facet_tags,
                                      self.tan_phi, self.tan_phi_wall, prefix, opts,
-                                     tol=FRICTION_TOL * TOL_VELOCITY)
+                                     tol=FRICTION_TOL * TOL_VELOCITY, frame=self.frame)
         self._build_overburden()
         self._u_fric = fem.Function(self.V)
 
@@ -456,6 +478,7 @@ class FEMSolver:
             eta_min = float(viscosity_floor(self.gamma * self.c_star, sp.diameter,
                                             scene.physics.gravity))
         params = {
+            "coulomb": scene.physics.coulomb,
             "mu_s": self.tan_phi, "mu_wall": self.tan_phi_wall,
             "rheology": scene.physics.rheology if self.tan_phi > 0 else "coulomb",
             "dmu": scene.physics.mu_i.dmu, "i0": scene.physics.mu_i.i0,
@@ -489,6 +512,31 @@ class FEMSolver:
             return rheology_pressure(p_owned, cell_above(self._overburden, c), rho_g,
                                      self._dy, self.c_star)
         return np.maximum(p_owned, self._overburden(rho_g))
+
+    # ------------------------------------------------------------------------------------------
+    # the lab frame of geometry.rotation
+    def lab(self, vector) -> np.ndarray:
+        """Lab components R·v of a vector ``v`` given in the channel's own frame."""
+        return self.frame @ np.asarray(vector, dtype=float)
+
+    def _channel_points(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Channel coordinates (x, y) of interpolation points ``x`` (3, n) in the lab frame."""
+        xy = channel_coordinates(x.T, self.frame)
+        return xy[:, 0], xy[:, 1]
+
+    def _flux_of(self, vector) -> np.ndarray:
+        """∫_e v·n ds of a constant lab vector v on every local facet (|v| m), 0 on walls.
+
+        Where v is parallel to the facet the flux is round-off of the coordinates (gmsh's
+        slightly tilted facets, a ``geometry.rotation``): it is snapped to the exact zero, so
+        that a column under vertical gravity gets no sideways push on any frame.
+        """
+        g = fem.Function(self.V)
+        vx, vy = (float(v) for v in vector)
+        g.interpolate(lambda x: np.vstack([np.full_like(x[0], vx), np.full_like(x[0], vy)]))
+        flux = g.x.array * self.inner
+        small = np.abs(flux) < ROUND_OFF_FLUX * math.hypot(vx, vy) * self.length
+        return np.where(small, 0.0, flux)
 
     # ------------------------------------------------------------------------------------------
     # small helpers on local (owned + ghost) arrays
@@ -598,6 +646,8 @@ class FEMSolver:
             "ranks": self.comm.size,
             "friction": ("projection" if self.friction is not None
                          else "regularised" if self.viscous is not None else "none"),
+            "coulomb": self.scene.physics.coulomb,
+            "rotation": self.scene.geometry.rotation,
         }
         if self.fluid is not None:
             out["dofs"] += self.fluid.dofs()

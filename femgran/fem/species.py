@@ -59,6 +59,7 @@ from femgran.fem import solver as fem_solver
 from femgran.fem import terms
 from femgran.fem.friction import LinkFriction
 from femgran.fem.lcp import BoundedVI
+from femgran.fem.mesh import channel_coordinates, rotation_matrix
 from femgran.fem.solver import (
     FRICTION_TOL,
     MAX_ITERATIONS,
@@ -205,8 +206,10 @@ class FEMMixture(FEMSolver):
         self.gamma, self.gx, self.gy = first["gamma"], first["gx"], first["gy"]
         self.weight_gx, self.weight_gy = self.gx, self.gy  # no moving fluid: weight = gravity
         self.t, self.n = 0.0, 0
+        self.frame = rotation_matrix(scene.geometry.rotation)
         self.spec = channel_spec(scene)
-        meshdata = fem_solver.channel_mesh(self.spec, comm)  # the solver module's (one seam)
+        # the solver module's (one seam)
+        meshdata = fem_solver.channel_mesh(self.spec, comm, scene.geometry.rotation)
         self.mesh = msh = meshdata.mesh
         self.V = fem.functionspace(msh, ("RTCF", 1))
         self.Q = fem.functionspace(msh, ("DQ", 0))
@@ -231,7 +234,8 @@ class FEMMixture(FEMSolver):
     def _build_species(self, facet_tags) -> None:
         V, Q, n = self.V, self.Q, self.n_species
         names = self.species_names()
-        fr = initial_fractions(self.scene, *self.x_centre.x.array.reshape(-1, 2).T)
+        xc = channel_coordinates(self.x_centre.x.array.reshape(-1, 2), self.frame)
+        fr = initial_fractions(self.scene, *xc.T)
         self.cs = []
         for name, c0 in zip(names, fr):
             c = fem.Function(Q, name=f"c_{name}")
@@ -247,14 +251,8 @@ class FEMMixture(FEMSolver):
         self._room = [fem.Function(Q) for _ in range(n)]  # δα/c (scaled by 1/Xα)
         self.p_species = fem.Function(self.Qn, name="p_species")
         self.c.x.array[:] = sum(c.x.array for c in self.cs)
-        # the gravity of each species, ∫_e gα·n ds, from the unit fields
-        unit = []
-        for e in ((1.0, 0.0), (0.0, 1.0)):
-            g = fem.Function(V)
-            g.interpolate(lambda x, e=e: np.vstack([np.full_like(x[0], e[0]),
-                                                    np.full_like(x[0], e[1])]))
-            unit.append(g.x.array * self.inner)
-        self._gravity = [p["gx"] * unit[0] + p["gy"] * unit[1] for p in self._params]
+        # the gravity of each species, ∫_e gα·n ds (gα in the lab frame of geometry.rotation)
+        self._gravity = [self._flux_of(self.lab((p["gx"], p["gy"]))) for p in self._params]
         # forms, compiled once
         m, nrm = self.m, ufl.FacetNormal(self.mesh)
         q = ufl.TestFunction(Q)
@@ -288,7 +286,7 @@ class FEMMixture(FEMSolver):
             if p["tan_phi"] > 0 or p["tan_phi_wall"] > 0:
                 self.frictions.append(LinkFriction(
                     self._P1, V, self.bc, m, facet_tags, p["tan_phi"], p["tan_phi_wall"],
-                    prefix, opts, tol=FRICTION_TOL * TOL_VELOCITY))
+                    prefix, opts, tol=FRICTION_TOL * TOL_VELOCITY, frame=self.frame))
             else:
                 self.frictions.append(None)
         self._u_fric = fem.Function(V)

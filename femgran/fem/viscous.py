@@ -1,4 +1,10 @@
-r"""The frame-indifferent rheology: an implicit viscous step (DESIGN.md §2, §3.1 item 3).
+r"""The regularised Coulomb stress as an implicit viscous step (DESIGN.md §2, §3.1 item 3).
+
+Two forms of the law, selected by ``physics.coulomb`` with ``numerics.fem.friction =
+"regularised"``: the frame-indifferent tensor form (``tensor``, below) and the thesis's
+component form in the lab frame (``thesis``, see *The component form* at the end). Both are
+written here once, as component weights W of a strain measure G (:meth:`ViscousStep.weights`):
+the viscous energy density is Σ_ij W_ij G_ij², the stress τ_ij = W_ij G_ij.
 
 The tensor (Drucker–Prager) form of the Coulomb stress, τ = μ p D(u)/|D(u)|, regularised as a
 viscosity, τ = 2 η D(u), with
@@ -77,6 +83,26 @@ overburden elsewhere) and a 20° heap slide (0.05–0.16 m/s, with every load tr
 |γ̇| = √(2 D:D) (the norm) instead of the thesis's invariant (2√|det D| in 2-D, 0 for
 uniaxial strain): 20° heap at rest with both, runout 2.76 x0 at 1 cm with the load
 max(p, ½ ρ|g|Δy) (this module's load without the exposure factor: 2.92 x0).
+
+**The component form** (``physics.coulomb = "thesis"``, thesis eqs. 2.20/2.27 and 2.49:
+τ_ij = s_ij p tan φ, s_ij = sgn(∂u_i/∂x_j), off-diagonal only) regularised the same way: the
+strain measure is the full velocity gradient G = ∇u (cells: the broken gradient ∇_h u; vertices:
+the lifting (1/A_v) Σ_F (|F|/2) [[u]]_F ⊗ n_F, not symmetrised), in the components of the *lab
+frame* of the mesh coordinates, and
+
+    τ_01 = η_01 G_01,  η_01 = (c/c*) clip(μ p/√(G_01² + δ²), η_min, η_max),  τ_10 likewise,
+    τ_00 = τ_11 = 0,
+
+an anisotropic viscosity (W = [[0, η_01], [η_10, 0]]), i.e. τ_01 = μ p G_01/√(G_01² + δ²)
+between the bounds. μ(I) takes I from |G_ij|. The walls keep the Coulomb term above (a law of
+the wall tangent). In simple shear along the lab axes τ_01 equals the tensor form's, but
+nothing ties the lab axes to the flow: on a channel turned by θ (``geometry.rotation``) the
+off-diagonal components of the lab frame mix the channel's normal and shear strains, and the
+answer changes (tests/fem/test_frame_indifference.py measures by how much). This is the thesis
+form's frame dependence (DESIGN.md §2). The thesis form as the friction *projection*
+(:mod:`femgran.fem.friction`, ``numerics.fem.friction = "projection"``) acts on the links of
+the mesh instead, so it follows the mesh: on a rotated structured channel it gives the
+unrotated answer by construction and cannot show the dependence.
 """
 
 from __future__ import annotations
@@ -93,7 +119,10 @@ from femgran.fem.friction import _drop_small
 from femgran.fem.lcp import set_options
 from femgran.meshing import TAGS
 
-__all__ = ["ViscousStep", "jump_lifting", "rheology_pressure", "DEFAULT_OPTIONS"]
+__all__ = ["ViscousStep", "jump_lifting", "rheology_pressure", "DEFAULT_OPTIONS", "FORMS"]
+
+#: The two Coulomb forms of the step (``physics.coulomb``) and their strain measure G(∇u).
+FORMS = {"tensor": ufl.sym, "thesis": lambda grad: grad}
 
 #: Default options of the viscous solve: the matrix is symmetric positive definite but its
 #: viscosity spans η_min .. η_max (1e5 Pa s): a direct solve (PETSc's LU in serial, MUMPS in
@@ -161,19 +190,20 @@ def cell_above(overburden, values: np.ndarray) -> np.ndarray:
     return above[overburden.column, overburden.row]
 
 
-def jump_lifting(u, psi, m):
-    """Bilinear form Σ_F ∫_F sym([[u]] ⊗ n):ψ at the facet end points (Q1 tensor × RT).
+def jump_lifting(u, psi, m, strain=ufl.sym):
+    """Bilinear form Σ_F ∫_F G([[u]] ⊗ n):ψ at the facet end points (Q1 tensor × RT).
 
-    Divided by the lumped vertex area it is the vertex shear strain L_v of the module docs.
+    Divided by the lumped vertex area it is the vertex shear strain L_v of the module docs
+    (``strain`` G: sym for the tensor form, the identity for the component form, :data:`FORMS`).
     """
     n = ufl.FacetNormal(u.ufl_function_space().mesh)
-    jump = ufl.sym(ufl.outer(u("-") - u("+"), n("+")))
+    jump = strain(ufl.outer(u("-") - u("+"), n("+")))
     return ufl.inner(jump, psi("+")) * m.dS_vertex
 
 
-def cell_strain(u, psi, m):
-    """Bilinear form ∫ sym ∇_h u : ψ with the vertex rule (the cells' normal strains)."""
-    return ufl.inner(ufl.sym(ufl.grad(u)), psi) * m.dx_vertex
+def cell_strain(u, psi, m, strain=ufl.sym):
+    """Bilinear form ∫ G(∇_h u) : ψ with the vertex rule (the cells' normal strains)."""
+    return ufl.inner(strain(ufl.grad(u)), psi) * m.dx_vertex
 
 
 class ViscousStep:
@@ -183,7 +213,8 @@ class ViscousStep:
         V: the RTCF1 space; bc: its wall condition (zero normal flux).
         m: the measures (:class:`femgran.fem.terms.Measures`).
         facet_tags: the channel's facet tags (:data:`femgran.meshing.TAGS`).
-        params: dict with ``mu_s``, ``mu_wall`` (-), ``rheology`` (``coulomb``|``mu_i``),
+        params: dict with ``coulomb`` (``tensor``|``thesis``, :data:`FORMS`; default
+            ``tensor``), ``mu_s``, ``mu_wall`` (-), ``rheology`` (``coulomb``|``mu_i``),
             ``dmu``, ``i0`` (-), ``diameter`` (m), ``grain_density`` (kg/m³), ``c_star`` (-),
             ``eta_min``, ``eta_max`` (Pa s), ``delta`` (1/s), ``h`` (m), ``dt`` (s).
         prefix, options: PETSc options prefix and options of the solve.
@@ -191,7 +222,9 @@ class ViscousStep:
 
     def __init__(self, V, bc, m, facet_tags, params: dict, prefix: str, options: dict | None):
         self.V, self.bc, self.m = V, bc, m
-        self.prm = params
+        self.prm = {"coulomb": "tensor", **params}
+        self.form = self.prm["coulomb"]
+        G = FORMS[self.form]
         mesh = V.mesh
         self.comm = mesh.comm
         n = ufl.FacetNormal(mesh)
@@ -204,10 +237,10 @@ class ViscousStep:
         psi = ufl.TestFunction(T1)
         phi = ufl.TestFunction(P)
         # S: the jump lifting (walls: columns of the wall dofs dropped, the normal flux is 0)
-        S = dolfinx.fem.petsc.assemble_matrix(fem.form(jump_lifting(u, psi, m)), bcs=[bc])
+        S = dolfinx.fem.petsc.assemble_matrix(fem.form(jump_lifting(u, psi, m, G)), bcs=[bc])
         S.assemble()
         self.S = _drop_small(S, 1.0e-9 * S.norm(PETSc.NormType.INFINITY))
-        Sc = dolfinx.fem.petsc.assemble_matrix(fem.form(cell_strain(u, psi, m)), bcs=[bc])
+        Sc = dolfinx.fem.petsc.assemble_matrix(fem.form(cell_strain(u, psi, m, G)), bcs=[bc])
         Sc.assemble()
         Sc = _drop_small(Sc, 1.0e-9 * Sc.norm(PETSc.NormType.INFINITY))
         self.S_full = Sc.copy()
@@ -231,17 +264,17 @@ class ViscousStep:
         bed = fem.locate_dofs_topological(P, tdim - 1, facet_tags.find(TAGS["bottom"]))
         self.bed = np.zeros(self._np, dtype=bool)
         self.bed[bed[bed < self._np]] = True
-        # coefficients of the cell and wall terms
-        self.eta_c = fem.Function(Q)
+        # coefficients of the cell and wall terms: the cells' component weights W (Pa s)
+        self.weight_c = fem.Function(T0)
         self.beta = fem.Function(P)
         self.lift = fem.Function(T1)  # L_v of the last iterate
         self.u_k = fem.Function(V)
         self.strain_c = fem.Function(T0)
-        self._strain_expr = fem.Expression(ufl.sym(ufl.grad(self.u_k)) + self.lift,
+        self._strain_expr = fem.Expression(G(ufl.grad(self.u_k)) + self.lift,
                                            T0.element.interpolation_points)
         self._cell = fem.Function(Q)
         self.f_vertex_mean = fem.form(self._cell * phi * m.dx_vertex)
-        a = (2.0 * self.eta_c * ufl.inner(ufl.sym(ufl.grad(u)), ufl.sym(ufl.grad(v))) * m.dx
+        a = (ufl.inner(ufl.elem_mult(self.weight_c, G(ufl.grad(u))), G(ufl.grad(v))) * m.dx
              + self.beta * ufl.dot(u, t) * ufl.dot(v, t) * m.ds_vertex)
         self.f_cell_wall = fem.form(a)
         self.R = dolfinx.fem.petsc.assemble_matrix(self.f_cell_wall, bcs=[self.bc])
@@ -328,7 +361,9 @@ class ViscousStep:
         return _assemble_local(self.f_vertex_mean)[: self._np] / self._area_p[: self._np]
 
     def strains(self, U: fem.Function) -> tuple[np.ndarray, np.ndarray]:
-        """Strain tensors D (1/s) of the RT velocity ``U`` at owned cells and vertices.
+        """Strain measures G (1/s) of the RT velocity ``U`` at owned cells and vertices.
+
+        The strain D for the tensor form, the velocity gradient ∇u for the component form.
 
         Returns:
             (D_cell, D_vertex), arrays of shape (n, 2, 2).
@@ -343,10 +378,27 @@ class ViscousStep:
         d_vert = (self._y.getArray(readonly=True) / self.area[: self._nt]).reshape(-1, 2, 2)
         return d_cell, d_vert.copy()
 
+    def weights(self, g, p, fill) -> np.ndarray:
+        """Component weights W (n, 2, 2) (Pa s) of strain measures ``g``: τ_ij = W_ij g_ij.
+
+        Tensor form: W_ij = 2η with η = :meth:`viscosity` of the strain D = ``g``. Component
+        form: W_01 = η(|g_01|), W_10 = η(|g_10|), W_00 = W_11 = 0, ``g`` the lab-frame gradient.
+        """
+        w = np.zeros_like(g)
+        if self.form == "tensor":
+            w[:] = 2.0 * self.viscosity(g, p, fill)[:, None, None]
+        else:
+            for i, j in ((0, 1), (1, 0)):
+                w[:, i, j] = self._eta(np.abs(g[:, i, j]), p, fill)
+        return w
+
     def viscosity(self, d, p, fill) -> np.ndarray:
         """η = fill · clip(μ p/|γ̇|_reg, η_min, η_max) for strains ``d`` (n, 2, 2) (Pa s)."""
+        return self._eta(kinetic.shear_rate(d), p, fill)
+
+    def _eta(self, rate, p, fill) -> np.ndarray:
+        """The law: fill · clip(μ p/√(rate² + δ²), η_min, η_max) at shear rates ``rate``."""
         prm = self.prm
-        rate = kinetic.shear_rate(d)
         mu = prm["mu_s"]
         if prm["rheology"] == "mu_i":
             i = kinetic.inertial_number(rate, p, prm["diameter"], prm["grain_density"])
@@ -374,10 +426,10 @@ class ViscousStep:
         fill_c = c_cell / prm["c_star"]
         p_v = self.vertex_mean(p_cell)
         fill_v = self.vertex_mean(fill_c)
-        eta_c = self.viscosity(d_cell, p_cell, fill_c)
-        eta_v = self.viscosity(d_vert, p_v, fill_v)
-        self.eta_c.x.array[: self._nq] = eta_c
-        self.eta_c.x.scatter_forward()
+        w_c = self.weights(d_cell, p_cell, fill_c)
+        w_v = self.weights(d_vert, p_v, fill_v)
+        self.weight_c.x.array[: 4 * self._nq] = w_c.ravel()
+        self.weight_c.x.scatter_forward()
         # Coulomb walls
         self.Tw.mult(U.x.petsc_vec, self._yp)
         wall_len = self._wall_len[: self._np]
@@ -393,8 +445,7 @@ class ViscousStep:
         self.R.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(self.R, self.f_cell_wall, bcs=[self.bc])
         self.R.assemble()
-        w = np.repeat(2.0 * eta_v, 4) / self.area[: self._nt]
-        self._w.setArray(w)
+        self._w.setArray(w_v.ravel() / self.area[: self._nt])
         self._St.copy(self._St_w, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
         self._St_w.diagonalScale(R=self._w)
         self._St_w.matMult(self.S, result=self.K)
@@ -404,8 +455,10 @@ class ViscousStep:
         A.axpy(1.0, self.K, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
         self._diag.setArray(mass_dt)
         A.setDiagonal(self._diag, addv=PETSc.InsertMode.ADD_VALUES)
-        self.last = {"eta_cell_max": _allmax(eta_c, self.comm),
-                     "eta_vertex_max": _allmax(eta_v, self.comm),
+        self.last = {"eta_cell_max": _allmax(w_c.max(axis=(1, 2)) / _FACTOR[self.form],
+                                             self.comm),
+                     "eta_vertex_max": _allmax(w_v.max(axis=(1, 2)) / _FACTOR[self.form],
+                                               self.comm),
                      "beta_max": _allmax(beta, self.comm)}
 
     def solve(self, rhs_owned: np.ndarray) -> tuple[np.ndarray, int]:
@@ -419,6 +472,10 @@ class ViscousStep:
         out = self.R.copy()
         out.axpy(1.0, self.K, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
         return out
+
+
+#: W = factor · η: 2 in the tensor form (τ = 2ηD), 1 in the component form (τ_01 = η_01 G_01).
+_FACTOR = {"tensor": 2.0, "thesis": 1.0}
 
 
 def _assemble_local(form) -> np.ndarray:

@@ -121,6 +121,12 @@ def check_supported(scene: Scene) -> None:
             "geometry.slope: the fv backend's staggered grid is the rectangular channel; use"
             " --backend fem for a sloped bed, or geometry.gravity_angle for rotated gravity"
         )
+    if scene.geometry.rotation != 0:
+        errors.append(
+            f"geometry.rotation: the fv backend's staggered grid is axis-aligned, got"
+            f" {scene.geometry.rotation:g} deg; use --backend fem for a rotated channel, or"
+            " geometry.gravity_angle for rotated gravity on the axis-aligned grid"
+        )
     species = effective_species(scene)
     if len(species) > 1:
         errors += _species_errors(scene, species)
