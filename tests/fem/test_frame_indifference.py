@@ -10,19 +10,23 @@ machine, inflated 2–3× by load; repeat with
 ``PYTHONPATH=$PWD python -m pytest -s tests/fem/test_frame_indifference.py``):
 
 - **tensor form** (``physics.coulomb = "tensor"``, regularised), to t = 0.3 s: the front curve
-  (every 25 ms) within 1.5e-4 m = 0.08 % of h0 of the unrotated one, runout 1.7224 against
-  1.7208 x0 (0.09 %), deposit profile within 4e-4 m; identical to round-off for the first
-  four steps (c 1e-14, p 1e-9 Pa of 1e3), then apart at the level of the viscous step's known
-  round-off sensitivity (η ∝ p/|γ̇|_reg in the near-static zones feeds the round-off of the
-  direct solve back through p: tests/fem/test_tensor_rheology.py measures serial PETSc LU
-  against MUMPS, one rank, as far apart). ~12 s per run.
+  (every 25 ms) within 8.9e-5 m = 0.04 % of h0 of the unrotated one, runout 1.7202 against
+  1.7193 x0 (0.05 %), deposit profile within 1.3e-4 m. Identical to round-off over the first
+  steps (after one: c 9e-16, p 8e-10 Pa of 954 Pa), then apart at a discrete event of the
+  near-static zones (step 5: c 7e-6) — the viscous step's known round-off sensitivity (η ∝
+  p/|γ̇|_reg feeds the round-off of the direct solve back through p, see
+  tests/fem/test_tensor_rheology.py): the unrotated run with MUMPS instead of PETSc's LU for
+  the viscous solve (one rank) is 4.6e-4 m off in the front and runs out 1.7147 x0, five
+  times further from the LU run than the rotated one; serial against 2 ranks parts the same
+  way (the MPI test below). ~9 s per run.
 - **the thesis's component form in the lab frame** (``physics.coulomb = "thesis"``,
   regularised, :mod:`femgran.fem.viscous`), to t = 0.2 s: the rotated front is behind by
-  2.8e-2 m = 14 % of h0 (0.2210 against 0.2493 m; at 0.3 s 0.282 against 0.336 m, 27 %):
-  not frame-indifferent, as DESIGN.md §2 says. ~25 s per run.
-- **the thesis form as the friction projection** (the default): identical to 6 digits over
-  0.3 s — its links are those of the mesh, so it follows a rotated structured mesh by
-  construction and cannot show the dependence.
+  3.2e-2 m = 16 % of h0 (0.2172 against 0.2493 m): not frame-indifferent, as DESIGN.md §2
+  says. ~6 s per run.
+- **the thesis form as the friction projection** (the default): the same front curve to the
+  last digit (gap 0.0 m over 0.1 s; identical to 6 printed digits over 0.3 s) — its links are
+  those of the mesh, so it follows a rotated structured mesh by construction and cannot show
+  the dependence.
 """
 
 import math
@@ -99,8 +103,8 @@ def test_rotation_maps_the_initial_state_and_the_first_steps_to_round_off():
 
 
 def test_tensor_form_rotated_10_degrees_gives_the_unrotated_collapse():
-    """(a) The rung: front curve within 2 % of h0 and runout within 2 % (measured 0.08 % and
-    0.09 %, module docs)."""
+    """(a) The rung: front curve within 2 % of h0 and runout within 2 % (measured 0.04 % and
+    0.05 %, module docs)."""
     flat, turned = _pair(0.3, *TENSOR)
     s = column(0.0)
     ta, fa = flat.series["t"], flat.series["x_front"]
@@ -129,7 +133,7 @@ def test_tensor_form_rotated_10_degrees_gives_the_unrotated_collapse():
 
 def test_thesis_component_form_in_the_lab_frame_depends_on_the_rotation():
     """(b) The rung: the lab-frame thesis form rotated 10° is more than 2 % of h0 from its
-    unrotated run (measured 14 % at 0.2 s, module docs)."""
+    unrotated run (measured 16 % of h0 at 0.2 s, module docs)."""
     flat, turned = _pair(0.2, *THESIS_LAB)
     s = column(0.0)
     fa, fb = flat.series["x_front"], turned.series["x_front"]
@@ -142,7 +146,7 @@ def test_thesis_component_form_in_the_lab_frame_depends_on_the_rotation():
 
 def test_thesis_projection_follows_the_mesh_and_is_invariant_by_construction():
     """The default thesis form (the link projection) on the rotated mesh: the unrotated
-    front to 1e-9 m (measured: equal to the printed digits over 0.3 s; here 0.1 s)."""
+    front to 1e-9 m (measured: gap 0.0 m over 0.1 s, equal to the printed digits over 0.3 s)."""
     flat, turned = _pair(0.1, *PROJECTION)
     gap = np.abs(turned.series["x_front"] - flat.series["x_front"]).max()
     print(f"\nthesis projection, θ = {THETA:g}°: front curve within {gap:.1e} m")
