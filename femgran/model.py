@@ -97,11 +97,12 @@ def advise(scene: Scene) -> Advice:
     """Recommend the smallest model that keeps the physics the thesis found to matter."""
     reasons = []
     coulomb = scene.physics.coulomb
-    if scene.geometry.slope > 0 or scene.geometry.mesh == "unstructured":
+    if (scene.geometry.slope > 0 or scene.geometry.mesh == "unstructured"
+            or scene.geometry.rotation != 0):
         coulomb = "tensor"
         reasons.append(
             "Coulomb form 'tensor': the thesis's component form is not frame-indifferent, so a"
-            " sloped or unstructured mesh changes its answer (DESIGN.md §2)"
+            " sloped, unstructured or rotated mesh changes its answer (DESIGN.md §2)"
         )
     if scene.fluid is None:
         reasons.append("no [fluid]: a dry run (no fluid unknowns, no fluid solve)")

@@ -207,7 +207,10 @@ def cell_strain(u, psi, m, strain=ufl.sym):
 
 
 class ViscousStep:
-    """The implicit viscous step of the tensor form on the RTCF1 velocity.
+    """The implicit viscous step of the regularised Coulomb stress on the RTCF1 velocity.
+
+    The tensor form, or the thesis's component form in the lab frame (``params["coulomb"]``,
+    module docs).
 
     Args:
         V: the RTCF1 space; bc: its wall condition (zero normal flux).

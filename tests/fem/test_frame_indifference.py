@@ -154,6 +154,21 @@ def test_thesis_projection_follows_the_mesh_and_is_invariant_by_construction():
     assert turned.summary["runout"] == pytest.approx(flat.summary["runout"], abs=1e-8)
 
 
+def test_split_species_on_the_rotated_mesh_give_the_unrotated_centres_and_fronts():
+    """Several species (femgran.fem.species, projection) on the rotated mesh: each species'
+    centre of mass and front, read in the channel's coordinates, as unrotated to 1e-6 m
+    (measured over 0.1 s: 9e-9 m in the centres, 2e-9 m in the fronts; the joint packing VI
+    converges to its tolerance, not to round-off)."""
+    flat, turned = _pair(0.1, *PROJECTION, "initial.split_fraction=0.5")
+    keys = [k for k in flat.series if k.startswith(("x_cm_", "y_cm_", "x_front"))]
+    assert len(keys) == 7  # x, y centres and fronts of both halves, and the total front
+    gaps = {k: float(np.abs(turned.series[k] - flat.series[k]).max()) for k in keys}
+    print(f"\nsplit species, θ = {THETA:g}°: " + ", ".join(f"{k} {v:.1e}" for k, v in
+                                                       gaps.items()))
+    assert max(gaps.values()) < 1e-6
+    assert flat.series["x_front"][-1] > 0.125  # moving
+
+
 SCRIPT = textwrap.dedent(
     """
     import json, sys
