@@ -102,6 +102,66 @@ def test_rotation_maps_the_initial_state_and_the_first_steps_to_round_off():
     assert p_gap < 1e-9 * p_max
 
 
+def test_lab_frame_component_law_in_simple_shear_on_the_rotated_mesh():
+    """The law of :mod:`femgran.fem.viscous` for ``coulomb = "thesis"``: the strain measure is
+    the lab-frame gradient, the weights sit on its off-diagonal components only.
+
+    A simple shear γ̇ along the channel's axes, u = R (γ̇ y', 0) with y' the channel ordinate:
+    unrotated, τ_01 = μ p γ̇/√(γ̇² + δ²), the tensor form's, and nothing else; on the mesh turned
+    by 10° the vertex gradient is R G' Rᵀ = γ̇ [[−cs, c²], [−s², cs]] (to 1e-9) and the
+    component law's stress is not the rotated unrotated one, R τ' Rᵀ: the small lab component
+    G_10 = −γ̇ s² gets the full sign, τ_10 = −μp against R τ' Rᵀ's −s² μp (measured: off by
+    97 % of μp), and the normal components are missing. The law itself is not
+    frame-indifferent. The tensor form's invariant rate stays γ̇.
+    """
+    from dolfinx import fem
+
+    from femgran.closures import kinetic
+    from femgran.fem.mesh import channel_coordinates, rotation_matrix
+
+    box = ["physics.fluid=none", "physics.collisions=false", "initial.x0=0.05",
+           "initial.h0=0.03", "geometry.length=0.1", "geometry.height=0.06",
+           "numerics.fem.h=0.01", *THESIS_LAB]
+    rate, p = 2.0, 1000.0
+    stress = {}
+    for theta in (0.0, THETA):
+        sol = FEMSolver(scenes.get("set1", box + [f"geometry.rotation={theta:g}"]))
+        vs = sol.viscous
+        assert vs.form == "thesis" and sol.describe()["coulomb"] == "thesis"
+        R = rotation_matrix(theta)
+        xv = channel_coordinates(vs.T1.tabulate_dof_coordinates()[: vs._nt // 4], R)
+        far = ((xv[:, 0] > 0.015) & (xv[:, 0] < 0.085) & (xv[:, 1] > 0.015)
+               & (xv[:, 1] < 0.045))
+        assert far.sum() == 21
+        u = fem.Function(sol.V)
+
+        def shear(x, R=R):
+            y = channel_coordinates(x.T, R)[:, 1]
+            return np.outer(R[:, 0], rate * y)
+
+        u.interpolate(shear)
+        _, g = vs.strains(u)
+        g = g[far]
+        c, s = math.cos(math.radians(theta)), math.sin(math.radians(theta))
+        expected = rate * np.array([[-c * s, c * c], [-s * s, c * s]])
+        np.testing.assert_allclose(g, np.broadcast_to(expected, g.shape), atol=1e-9 * rate)
+        np.testing.assert_allclose(kinetic.shear_rate(0.5 * (g + g.transpose(0, 2, 1))), rate,
+                                   rtol=1e-9)
+        w = vs.weights(g, np.full(len(g), p), np.ones(len(g)))
+        assert np.all(w[:, 0, 0] == 0) and np.all(w[:, 1, 1] == 0)
+        stress[theta] = (w * g)[0]
+    mu, delta = vs.prm["mu_s"], vs.prm["delta"]
+    tau0 = stress[0.0]
+    np.testing.assert_allclose(tau0, [[0, mu * p * rate / math.hypot(rate, delta)], [0, 0]],
+                               rtol=1e-12, atol=1e-9)
+    R = rotation_matrix(THETA)
+    rotated = R @ tau0 @ R.T
+    gap = np.abs(stress[THETA] - rotated).max()
+    print(f"\ncomponent law, simple shear: rotated stress off R τ Rᵀ by {gap / (mu * p):.1%}"
+          " of μp")
+    assert gap > 0.1 * mu * p
+
+
 def test_tensor_form_rotated_10_degrees_gives_the_unrotated_collapse():
     """(a) The rung: front curve within 2 % of h0 and runout within 2 % (measured 0.04 % and
     0.05 %, module docs)."""
