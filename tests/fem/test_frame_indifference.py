@@ -12,10 +12,11 @@ machine, inflated 2–3× by load; repeat with
 - **tensor form** (``physics.coulomb = "tensor"``, regularised), to t = 0.3 s: the front curve
   (every 25 ms) within 8.9e-5 m = 0.04 % of h0 of the unrotated one, runout 1.7202 against
   1.7193 x0 (0.05 %), deposit profile within 1.3e-4 m. Identical to round-off over the first
-  steps (after one: c 9e-16, p 8e-10 Pa of 954 Pa), then apart at a discrete event of the
-  near-static zones (step 5: c 7e-6) — the viscous step's known round-off sensitivity (η ∝
-  p/|γ̇|_reg feeds the round-off of the direct solve back through p, see
-  tests/fem/test_tensor_rheology.py): the unrotated run with MUMPS instead of PETSc's LU for
+  six steps (after one: c 9e-16, p 8e-10 Pa of 954 Pa; velocities 2e-13 m/s at step 6), then
+  the round-off grows in the Picard updates of the viscous step (7e-10, then 3e-5 m/s in the
+  first two of step 7): η = μp/√(γ̇² + δ²) with δ = 1e-3 1/s in the near-static zones
+  amplifies it by 1e3–1e4 per update — the viscous step's known round-off sensitivity (see
+  tests/fem/test_tensor_rheology.py). The unrotated run with MUMPS instead of PETSc's LU for
   the viscous solve (one rank) is 4.6e-4 m off in the front and runs out 1.7147 x0, five
   times further from the LU run than the rotated one; serial against 2 ranks parts the same
   way (the MPI test below). ~9 s per run.
@@ -278,12 +279,12 @@ def test_rotated_column_on_two_ranks_gives_the_serial_answer(tmp_path):
 
     The projection over 60 steps to 1e-8 relative in every diagnostic (as
     tests/fem/test_fem_mpi.py). The tensor form to round-off over its first 2 steps (measured
-    ≤ 2e-15 relative in all six): from the third step on (the fifth unrotated) serial and
-    parallel part at a discrete event of the near-static zones and then differ by 1e-4–1e-3
-    in p_max and kinetic energy, 1e-6 relative in the front after 8 steps, 1.5e-4 after 30
-    — unrotated they part the same way (2.3e-5 in the front after 30 steps): the round-off
-    sensitivity of the viscous step that tests/fem/test_tensor_rheology.py documents, not the
-    rotation.
+    ≤ 2e-15 relative in all six): from the third step on (the fifth unrotated) the round-off
+    of the two direct solvers (PETSc LU, MUMPS) grows in the viscous step's Picard updates
+    (module docs) to 1e-4–1e-3 in p_max and kinetic energy, 1e-6 relative in the front after
+    8 steps, 1.5e-4 after 30 — unrotated they part the same way (2.3e-5 in the front after
+    30 steps): the round-off sensitivity of the viscous step that
+    tests/fem/test_tensor_rheology.py documents, not the rotation.
     """
     if not MPIEXEC.exists():
         pytest.skip(f"no mpiexec beside {sys.executable}")
