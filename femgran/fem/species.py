@@ -311,7 +311,8 @@ class FEMMixture(FEMSolver):
             self.joint = JointFriction(
                 self.frictions, pairs,
                 lambda tan: LinkFriction(self._P1, V, self.bc, m, facet_tags, tan, 0.0, prefix,
-                                         opts, tol=FRICTION_TOL * TOL_VELOCITY),
+                                         opts, tol=FRICTION_TOL * TOL_VELOCITY,
+                                         frame=self.frame),
                 self.length[: self._nv], horizontal, self.comm)
         self._mus = [None] * len(pairs)
         self._u_fric = fem.Function(V)
