@@ -135,7 +135,9 @@ class BoundedVI:
         xs = self.x.getArray(readonly=True)
         self._residual(None, self.x, self.f)
         f = self.f.getArray(readonly=True)
-        with np.errstate(invalid="ignore", over="ignore"):  # d·(±inf): discarded below
+        # d·(±PETSc.INFINITY) overflows to ±inf (harmless in the clip), and is nan where d = 0
+        # (discarded below)
+        with np.errstate(invalid="ignore", over="ignore"):
             # d (x − clip(x − F/d, lo, hi)), multiplied through by d > 0
             nat = d * xs - np.clip(d * xs - f, d * lower, d * upper)
         nat = np.where(d > 0, nat, np.where(lower < upper, f, 0.0))
