@@ -126,7 +126,11 @@ SUBSTEPS: dict[str, tuple[str, dict]] = {
          "ksp_max_it": 2000},
     ),
     "packing": ("femgran_packing_", {}),  # over femgran.fem.lcp.DEFAULT_OPTIONS
-    "friction": ("femgran_friction_", {}),  # over femgran.fem.lcp.DEFAULT_OPTIONS
+    # over femgran.fem.lcp.DEFAULT_OPTIONS; the link chains' reduced systems factor faster in
+    # the dof order than nested dissection (serial PETSc LU; MUMPS orders its own): friction
+    # 13.0–15.1 s against 16.5–19.7 s on the 1 cm a = 3 dry column to 0.15 s, same answer to
+    # 1e-15 m (loaded machine)
+    "friction": ("femgran_friction_", {"pc_factor_mat_ordering_type": "natural"}),
     "rheology": ("femgran_rheology_", {}),  # over femgran.fem.viscous.DEFAULT_OPTIONS
     # the two phases' coupled predictor (femgran.fem.fluid): BiCGStab, right-preconditioned by
     # the exact 2×2 per-facet inverse (a shell PC), stopping on the true residual as the FV's
