@@ -307,41 +307,10 @@ class FluidPhase:
 
     def __init__(self, solver):
         s = solver
-        scene = s.scene
-        self.s = s
-        self.gamma0 = scene.fluid.density
-        self.mu0 = scene.fluid.viscosity
-        self.diameter = scene.species[0].diameter
-        self.no_slip = scene.boundary.fluid_wall == "no-slip"
-        V, Q, msh = s.V, s.Q, s.mesh
-        self.u0 = fem.Function(V, name="u0_flux")
-        self.p0 = fem.Function(Q, name="p_fluid")
-        self._w = fem.Function(V)  # work
-        self.g0 = fem.Function(V)
-        W = s.g_centre.function_space
-        self.g0_centre = fem.Function(W)
-        self.g0_vertex = fem.Function(s._P1)
-        self._ucell = fem.Function(W)
-        self._u0cell = fem.Function(W)
-        self.mixture_residual = 0.0
-        self.pivoting_solves = 0  # joint pressure solves that needed the pivoting LU
-        self._initialised = False
+        self.diameter = s.scene.species[0].diameter
+        self._build_fluid(s)
+        msh, V = s.mesh, s.V
         m, n = s.m, ufl.FacetNormal(msh)
-        v, uu = ufl.TestFunction(V), ufl.TrialFunction(V)
-        wall = 2.0 if self.no_slip else 0.0
-        # viscosity μ0 (+ μT) of the cells, its vertex mean (the FV's corner values) and the
-        # corner shear of u0 (the lagged transposed stress)
-        self.viscous = StaggeredViscosity(s, self.u0)
-        self.f_momentum0 = fem.form(self.viscous.transport(uu, v, self.g0_centre,
-                                                           self.g0_vertex, wall))
-        self.f_g0_vertex = fem.form(ufl.inner(self.g0, ufl.TestFunction(s._P1)) * m.dx_vertex)
-        self.f_transpose = fem.form(self.viscous.transpose(v))
-        self.turbulence = None  # k–ε (physics.fluid = "k-epsilon"), femgran.fem.turbulence
-        if scene.physics.fluid == "k-epsilon":
-            from femgran.fem.turbulence import KEpsilon
-
-            self.turbulence = KEpsilon(self)
-        self._set_viscosity(s.c.x.array)
         # the joint pressure problem on (p0, p): 2-component DQ0
         Q2 = fem.functionspace(msh, ("DQ", 0, (2,)))
         self.Q2 = Q2
@@ -374,6 +343,43 @@ class FluidPhase:
                                             + s.gy * (xc[:, 1] - ref_x[1]))
 
     # ------------------------------------------------------------------------------------------
+    def _build_fluid(self, s) -> None:
+        """The fluid's own state and forms: u0, p0, its transport, viscosity and k–ε."""
+        scene = s.scene
+        self.s = s
+        self.gamma0 = scene.fluid.density
+        self.mu0 = scene.fluid.viscosity
+        self.no_slip = scene.boundary.fluid_wall == "no-slip"
+        V, Q, msh = s.V, s.Q, s.mesh
+        self.u0 = fem.Function(V, name="u0_flux")
+        self.p0 = fem.Function(Q, name="p_fluid")
+        self._w = fem.Function(V)  # work
+        self.g0 = fem.Function(V)
+        W = s.g_centre.function_space
+        self.g0_centre = fem.Function(W)
+        self.g0_vertex = fem.Function(s._P1)
+        self._ucell = fem.Function(W)
+        self._u0cell = fem.Function(W)
+        self.mixture_residual = 0.0
+        self.pivoting_solves = 0  # joint pressure solves that needed the pivoting LU
+        self._initialised = False
+        m, n = s.m, ufl.FacetNormal(msh)
+        v, uu = ufl.TestFunction(V), ufl.TrialFunction(V)
+        wall = 2.0 if self.no_slip else 0.0
+        # viscosity μ0 (+ μT) of the cells, its vertex mean (the FV's corner values) and the
+        # corner shear of u0 (the lagged transposed stress)
+        self.viscous = StaggeredViscosity(s, self.u0)
+        self.f_momentum0 = fem.form(self.viscous.transport(uu, v, self.g0_centre,
+                                                           self.g0_vertex, wall))
+        self.f_g0_vertex = fem.form(ufl.inner(self.g0, ufl.TestFunction(s._P1)) * m.dx_vertex)
+        self.f_transpose = fem.form(self.viscous.transpose(v))
+        self.turbulence = None  # k–ε (physics.fluid = "k-epsilon"), femgran.fem.turbulence
+        if scene.physics.fluid == "k-epsilon":
+            from femgran.fem.turbulence import KEpsilon
+
+            self.turbulence = KEpsilon(self)
+        self._set_viscosity(s.c.x.array)
+
     def _build_solvers(self) -> None:
         s = self.s
         self.A0 = dolfinx.fem.petsc.create_matrix(self.f_momentum0)
@@ -756,12 +762,21 @@ class FluidPhase:
         x[0::2], x[1::2] = p0k, np.where(candidates, pk, 0.0)
         if self._ref is not None:
             lower[2 * self._ref] = upper[2 * self._ref] = 0.0
+        res = self._solve_vi(x, lower, upper)
+        if not res.converged:
+            raise SubSolveFailed(
+                f"fluid and packing pressures not converged: error {res.error:.2e} after"
+                f" {res.iterations} SNES VI iterations (reason {res.reason})", s.t, s.n, "p0")
+        return x[0::2].copy(), x[1::2].copy(), res.iterations
+
+    def _solve_vi(self, x, lower, upper):
+        """The joint pressure VI (``vi``, its ``q`` set) from ``x`` (in place), MUMPS fallback."""
         guess = x.copy()
         res = self.vi.solve(x, lower, upper)
         if not res.converged and res.reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
             # the reduced systems are not symmetric; PETSc's own LU does not pivot and met a
             # zero pivot near rest (set 4, a = 2, 2 cm cells, t = 1.52 s): MUMPS pivots, but
-            # costs twice as much per solve, so it is the fallback
+            # costs twice as much per solve, so it is the fallback (collective: SNES's reason)
             if self._vi_pivoting is None:
                 prefix, opts = self._vi_options
                 self._vi_pivoting = BoundedVI(
@@ -771,11 +786,7 @@ class FluidPhase:
             self.vi.q.copy(self._vi_pivoting.q)
             res = self._vi_pivoting.solve(x, lower, upper)
             self.pivoting_solves += 1
-        if not res.converged:
-            raise SubSolveFailed(
-                f"fluid and packing pressures not converged: error {res.error:.2e} after"
-                f" {res.iterations} SNES VI iterations (reason {res.reason})", s.t, s.n, "p0")
-        return x[0::2].copy(), x[1::2].copy(), res.iterations
+        return res
 
     def _check(self) -> None:
         s = self.s

@@ -43,7 +43,13 @@ from femgran.fem.friction import LinkFriction
 from femgran.fem.lcp import VIResult
 from femgran.fv.interspecies import MAX_SWEEPS, SWEEP_TOL
 
-__all__ = ["JointFriction"]
+__all__ = ["JointFriction", "MAX_OWN_SWEEPS", "OWN_TOL"]
+
+#: Gauss–Seidel sweeps over the species' own projections when a moving fluid couples them
+#: (:meth:`JointFriction.set_masses` with ``cross``), and the velocity change of a sweep at
+#: which they stop (m/s): the FV solves the coupled own QP directly.
+MAX_OWN_SWEEPS = 200
+OWN_TOL = 1.0e-10
 
 
 class JointFriction:
@@ -67,21 +73,37 @@ class JointFriction:
         self.links = [make_links(t) for _, _, t in self.pairs]
         self.length = length
         self.comm = comm
-        n_links = self.links[0].length.size
+        first = next(lf for lf in self.links + self.own if lf is not None)
+        n_links = first.length.size
         component = np.arange(n_links) % 2  # the Q1 vector's blocks: (x link, y link)
         self._link_dofs = (component == 0, component == 1)
         self._dofs = (horizontal, ~horizontal)
-        self._u = self.links[0].C.createVecRight()
+        self._u = first.C.createVecRight()
         self._minv: list[np.ndarray] = []
+        self._cross = None  # inverse masses among the species (a moving fluid), or None
 
-    def set_masses(self, minv: Sequence[np.ndarray]) -> None:
-        """This step's inverse facet masses of every species (owned, dof units, 0 on walls)."""
+    def set_masses(self, minv: Sequence[np.ndarray], cross=None) -> None:
+        """This step's inverse facet masses of every species (owned, dof units, 0 on walls).
+
+        ``cross``: in a moving fluid (:mod:`femgran.fem.species_fluid`) the per-facet inverse
+        mass matrix among the species, (n_dofs, N, N) (its diagonal is ``minv``): an impulse
+        on species β moves species α by ``cross[:, α, β]`` times it (through the drag). The own
+        projections are then swept as Gauss–Seidel over the species too, each seeing the
+        others' current impulses, until no sweep changes a velocity by :data:`SWEEP_TOL`; the
+        FV solves the same coupled own QP in one piece.
+        """
         self._minv = list(minv)
+        self._cross = cross
         for (a, b, _), lf in zip(self.pairs, self.links):
-            lf.set_masses(self._minv[a] + self._minv[b])
+            w = self._minv[a] + self._minv[b]
+            if cross is not None:
+                w = w - cross[:, a, b] - cross[:, b, a]
+            lf.set_masses(w)
 
     def pair_loads(self, cs: Sequence[np.ndarray], ps: Sequence[np.ndarray]) -> list:
         """c̄α p̄β + c̄β p̄α of every pair on the owned links, from the owned cells (Pa)."""
+        if not self.pairs:
+            return []
         ref = self.links[0]
         cbar = [ref.vertex_mean(c) for c in cs]
         pbar = [ref.vertex_mean(np.maximum(p, 0.0)) for p in ps]
@@ -115,21 +137,35 @@ class JointFriction:
                for m, b, ok in zip(mus, bounds, live)]
         active = [k for k, ok in enumerate(live) if ok]
         pushes = {k: self.links[k].transpose(mus[k]) for k in active}  # Cᵀμ
-        own_imp = [np.zeros_like(v) for v in vel]
+        own_imp = [np.zeros_like(v) for v in vel]  # Cᵀλ of every species
         done = [False, False]  # per velocity component: its sweeps have stopped
+        coupled = self._cross is not None and sum(fr is not None for fr in self.own) > 1
         iterations, sweeps = 0, 0
         for sweeps in range(1, MAX_SWEEPS + 1):
             before = self._velocities(vel, own_imp, pushes)
-            base = self._velocities(vel, None, pushes)
-            for a, fr in enumerate(self.own):
-                if fr is None:
-                    continue
-                self._u.setArray(base[a])
-                x, res = fr.project(self._u, own_loads[a], dt, lams[a])
-                check(res, str(a))
-                iterations += res.iterations
-                lams[a] = self._keep(lams[a], x, done)
-                own_imp[a] = self._minv[a] * fr.transpose(lams[a])
+            # the own shear of all species for the current pair impulses: one projection each
+            # (dry), or Gauss–Seidel over the species to OWN_TOL (coupled through the fluid:
+            # the FV's coupled own QP, solved exactly)
+            for _ in range(MAX_OWN_SWEEPS if coupled else 1):
+                start = self._velocities(vel, own_imp, pushes)
+                for a, fr in enumerate(self.own):
+                    if fr is None:
+                        continue
+                    # without its own impulses; with the others' current ones (moving fluid)
+                    others = [o if (b != a and coupled) else np.zeros_like(o)
+                              for b, o in enumerate(own_imp)]
+                    self._u.setArray(self._velocities(vel, others, pushes)[a])
+                    x, res = fr.project(self._u, own_loads[a], dt, lams[a])
+                    check(res, str(a))
+                    iterations += res.iterations
+                    lams[a] = self._keep(lams[a], x, done)
+                    own_imp[a] = fr.transpose(lams[a])
+                if coupled:
+                    moved = self._velocities(vel, own_imp, pushes)
+                    local = max((float(np.max(np.abs(u - w) / self.length, initial=0.0))
+                                 for u, w in zip(moved, start)), default=0.0)
+                    if self.comm.allreduce(local, op=MPI.MAX) < OWN_TOL:
+                        break
             for k in active:
                 a, b, _ = self.pairs[k]
                 lf = self.links[k]
@@ -149,22 +185,29 @@ class JointFriction:
                                                initial=0.0)) for u, w in zip(after, before)),
                                 default=0.0)
                     done[c] = self.comm.allreduce(local, op=MPI.MAX) < SWEEP_TOL
-            if not active or all(done):
+            if (not active and not coupled) or all(done):
                 break
+        self.impulses = self._impulses(own_imp, pushes)
         after = self._velocities(vel, own_imp, pushes)
         return [u - v for u, v in zip(after, vel)], lams, mus, iterations, sweeps
 
-    def _velocities(self, vel, own_imp, pushes):
-        """Velocities with the own impulses (None: without) and the pairs' Cᵀμ."""
-        if own_imp is None:
-            out = [v.copy() for v in vel]
-        else:
-            out = [v + o for v, o in zip(vel, own_imp)]
+    def _impulses(self, own_imp, pushes):
+        """The net impulse Cᵀ(λ + Σ μ) on every species (dof units)."""
+        out = [o.copy() for o in own_imp]
         for k, push in pushes.items():
             a, b, _ = self.pairs[k]
-            out[a] -= self._minv[a] * push
-            out[b] += self._minv[b] * push
+            out[a] -= push
+            out[b] += push
         return out
+
+    def _velocities(self, vel, own_imp, pushes):
+        """Velocities with the own impulses Cᵀλ and the pairs' Cᵀμ."""
+        imp = self._impulses(own_imp, pushes)
+        if self._cross is None:
+            return [v + m * i for v, m, i in zip(vel, self._minv, imp)]
+        n = len(vel)
+        return [vel[a] + sum(self._cross[:, a, b] * imp[b] for b in range(n))
+                for a in range(n)]
 
     def _keep(self, old, new, done):
         """``new``, with the impulses of the stopped components kept at ``old``."""

@@ -246,12 +246,6 @@ def _species_errors(scene: Scene, species) -> list[str]:
             "physics.collisions: the collisional stress is monodisperse in the fem backend (as"
             " in the fv); use --set physics.collisions=false with several species"
         )
-    if scene.physics.fluid in MOVING_FLUIDS:
-        errors.append(
-            f"physics.fluid: several species run dry or with buoyancy only in the fem backend"
-            f" (physics.fluid = 'none' | 'buoyancy'), got {scene.physics.fluid!r}; use --set"
-            " physics.fluid=buoyancy, or --backend fv"
-        )
     if viscous_rheology(scene):
         errors.append(
             "numerics.fem.friction: several species need the thesis's friction projection in"

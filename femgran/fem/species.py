@@ -67,6 +67,7 @@ from femgran.fem.solver import (
     FRICTION_TOL,
     MAX_ITERATIONS,
     MOVING,
+    MOVING_FLUIDS,
     TOL_VELOCITY,
     FEMSolver,
     SubSolveFailed,
@@ -168,6 +169,9 @@ def _species_params(scene: Scene, sp) -> dict:
     buoy = scene.fluid.density / sp.density if scene.physics.fluid == "buoyancy" else 0.0
     gx = g * math.sin(alpha) * (1.0 - buoy)
     gy = -g * math.cos(alpha) * (1.0 - buoy)
+    # the grains' weight (overburden, bed-link load, potential energy): reduced in a moving
+    # fluid, whose pressure carries γ0 g (the FV's weight_g)
+    red = 1.0 - scene.fluid.density / sp.density if scene.physics.fluid in MOVING_FLUIDS else 1.0
     fr = scene.physics.friction
     phi_w = scene.boundary.wall_friction_angle
     phi_w = sp.friction_angle if phi_w is None else phi_w
@@ -175,7 +179,8 @@ def _species_params(scene: Scene, sp) -> dict:
         tan_w = 0.0
     else:
         tan_w = math.tan(math.radians(phi_w))
-    return {"gamma": sp.density, "gx": gx, "gy": gy,
+    return {"gamma": sp.density, "gx": gx, "gy": gy, "weight_gx": gx * red,
+            "weight_gy": gy * red,
             "tan_phi": math.tan(math.radians(sp.friction_angle)) if fr else 0.0,
             "tan_phi_wall": tan_w}
 
@@ -209,7 +214,7 @@ class FEMMixture(FEMSolver):
         # own quantities replace them
         first = self._params[0]
         self.gamma, self.gx, self.gy = first["gamma"], first["gx"], first["gy"]
-        self.weight_gx, self.weight_gy = self.gx, self.gy  # no moving fluid: weight = gravity
+        self.weight_gx, self.weight_gy = first["weight_gx"], first["weight_gy"]
         self.t, self.n = 0.0, 0
         self.frame = rotation_matrix(scene.geometry.rotation)
         self.spec = channel_spec(scene)
@@ -232,6 +237,15 @@ class FEMMixture(FEMSolver):
         self.tan_phi = max(p["tan_phi"] for p in self._params)
         self.tan_phi_wall = max(p["tan_phi_wall"] for p in self._params)
         self._build_species(meshdata.facet_tags)
+        if scene.physics.fluid in MOVING_FLUIDS:  # femgran.fem.species_fluid
+            from femgran.fem.species_fluid import MixtureFluid
+
+            self._fluid_joint = None  # the species' own shear, coupled through the fluid
+            if self.joint is None and any(self.frictions):
+                self._fluid_joint = JointFriction(self.frictions, [], None,
+                                                  self.length[: self._nv],
+                                                  self._horizontal, self.comm)
+            self.fluid = MixtureFluid(self)
         self._reference_state()
 
     # ------------------------------------------------------------------------------------------
@@ -267,7 +281,7 @@ class FEMMixture(FEMSolver):
             g.interpolate(lambda x, vx=vx, vy=vy: np.vstack([np.full_like(x[0], vx),
                                                               np.full_like(x[0], vy)]))
             across.append(np.abs(g.x.array[: self._nv]))
-        horizontal = across[0] > across[1]
+        horizontal = self._horizontal = across[0] > across[1]
         # forms, compiled once
         m, nrm = self.m, ufl.FacetNormal(self.mesh)
         q = ufl.TestFunction(Q)
@@ -324,7 +338,7 @@ class FEMMixture(FEMSolver):
         self._pe0 = self.potential_energy() + self._ke0
         self.masses0 = self.masses()
         self.mass0 = sum(self.masses0)
-        weight = sum(abs(p["gy"]) * mm for p, mm in zip(self._params, self.masses0))
+        weight = sum(abs(p["weight_gy"]) * mm for p, mm in zip(self._params, self.masses0))
         self._energy_scale = weight * self.scene.h0 + self._ke0
 
     def set_fractions(self, fraction) -> None:
@@ -352,11 +366,16 @@ class FEMMixture(FEMSolver):
     # ------------------------------------------------------------------------------------------
     def _save(self):
         """The state a step changes (Courant halving, :meth:`FEMSolver.step`)."""
+        fluid = self.fluid.save() if self.fluid is not None else None
         return ([c.x.array.copy() for c in self.cs], [u.x.array.copy() for u in self.us],
-                self.p_species.x.array.copy(), self._sides, list(self._lams), self.t, self.n)
+                self.p_species.x.array.copy(), self._sides, list(self._lams), self.t, self.n,
+                list(self._mus), fluid)
 
     def _restore(self, state) -> None:
-        cs, us, p, self._sides, lams, self.t, self.n = state
+        cs, us, p, self._sides, lams, self.t, self.n, mus, fluid = state
+        self._mus = list(mus)
+        if fluid is not None:
+            self.fluid.restore(fluid)
         for c, arr in zip(self.cs, cs):
             c.x.array[:] = arr
         for u, arr in zip(self.us, us):
@@ -367,6 +386,8 @@ class FEMMixture(FEMSolver):
 
     def _single_step(self) -> StepInfo:
         """One step of the current Δt; raises :class:`SolverDiverged` on failure."""
+        if self.fluid is not None:  # a moving fluid: femgran.fem.species_fluid
+            return self.fluid.step()
         info = StepInfo()
         tim = info.timings
         n, nq, nv, dt = self.n_species, self._nq, self._nv, self.dt
@@ -375,13 +396,10 @@ class FEMMixture(FEMSolver):
         cbar = [0.5 * (s0 + s1) for s0, s1 in sides]
         total = sum(cbar)
         c0 = 1.0 - total  # void fraction at the facets
-        U0, masses = [], []
+        U0 = []
+        masses = self._species_masses(cbar)
         for a, par in enumerate(self._params):
-            share = cbar[a] / np.where(total > 0, total, 1.0)
-            floor = MASS_FLOOR * par["gamma"] * self.c_star * np.maximum(share, FLOOR_SHARE)
-            rho = np.maximum(par["gamma"] * cbar[a], floor)
-            mass = np.where(self.inner > 0, rho * self.mass_geometric, 1.0)
-            masses.append(mass)
+            mass = masses[a]
             U = self.us[a].x.array
             self.G.x.array[:] = par["gamma"] * self._upwind(sides[a], U) * U
             self.g_centre.interpolate(self.G)
@@ -396,7 +414,7 @@ class FEMMixture(FEMSolver):
         uk = [u.x.array.copy() for u in self.us]
         pk = self.p_species.x.array[: nq * n].reshape(nq, n).copy()
         c_old = [c.x.array[:nq].copy() for c in self.cs]
-        half_weight = [0.5 * par["gamma"] * c * (-par["gy"]) * self._dy
+        half_weight = [0.5 * par["gamma"] * c * (-par["weight_gy"]) * self._dy
                        for par, c in zip(self._params, c_old)]
         p_load = [self._species_load(a, pk[:, a], c_old[a]) for a in range(n)]
         minv = [(self.inner / mass)[:nv] for mass in masses]
@@ -491,6 +509,21 @@ class FEMMixture(FEMSolver):
         return info
 
     # -- sub-steps --------------------------------------------------------------------------------
+    def _species_masses(self, cbar) -> list[np.ndarray]:
+        """Lumped facet mass of every species, max(γα c̄α, floor) ΔV_e/|e|² (1 on walls).
+
+        The floor MASS_FLOOR γα c is shared like the mass (the species' share of c̄, at least
+        FLOOR_SHARE), so identical species keep proportional masses.
+        """
+        total = sum(cbar)
+        masses = []
+        for a, par in enumerate(self._params):
+            share = cbar[a] / np.where(total > 0, total, 1.0)
+            floor = MASS_FLOOR * par["gamma"] * self.c_star * np.maximum(share, FLOOR_SHARE)
+            rho = np.maximum(par["gamma"] * cbar[a], floor)
+            masses.append(np.where(self.inner > 0, rho * self.mass_geometric, 1.0))
+        return masses
+
     def _response(self, a: int, bt_own: np.ndarray, bt_total: np.ndarray) -> np.ndarray:
         """Pressure correction of species a, Dα (c0 Bᵀpα + c̄α BᵀP) (2.38), local array."""
         return self._k_own[a].x.array * bt_own + self._k_cross[a].x.array * bt_total
@@ -530,10 +563,21 @@ class FEMMixture(FEMSolver):
     def _species_load(self, a: int, p_owned, c_owned) -> np.ndarray:
         """Friction pressure of species a: pα, or its overburden where larger (Pa)."""
         par = self._params[a]
-        return np.maximum(p_owned, self._overburden(par["gamma"] * c_owned * (-par["gy"])))
+        return np.maximum(p_owned,
+                          self._overburden(par["gamma"] * c_owned * (-par["weight_gy"])))
 
     def _joint_packing(self, pk: np.ndarray, c_old) -> tuple[np.ndarray, int]:
         """(vi) the joint packing VI of all species for the current iterate (module docs)."""
+        n, nq = self.n_species, self._nq
+        self._packing_coefficients(c_old)
+        return self._joint_packing_solve(pk, self.L_joint)
+
+    def _packing_coefficients(self, c_old) -> None:
+        """Arrival shares Xα, packed shares, row scales and held deficits of the packing rows.
+
+        From the step's old fractions and the last iterate's directions (``_uks``); read by the
+        packing rows of :meth:`_joint_packing` and of :mod:`femgran.fem.species_fluid`.
+        """
         n, nq = self.n_species, self._nq
         vol = self.vol.x.array[:nq]
         cs = np.array(c_old)
@@ -556,7 +600,10 @@ class FEMMixture(FEMSolver):
                               (self._room[a], deficit[a] / div[a])):
                 f.x.array[:nq] = values
                 f.x.scatter_forward()
-        L = self.L_joint
+
+    def _joint_packing_solve(self, pk, L):
+        """Assemble and solve the joint packing VI with the coefficients set."""
+        n, nq = self.n_species, self._nq
         L.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(L, self.f_joint)
         L.assemble()
@@ -659,14 +706,18 @@ class FEMMixture(FEMSolver):
             U = u.x.array[:nv]
             c_up = self._upwind(tuple(x[:nv] for x in s), U)
             ke += 0.5 * p["gamma"] * np.sum(c_up * self.mass_geometric[:nv] * U**2)
-        return self.comm.allreduce(float(ke), op=MPI.SUM)
+        ke = self.comm.allreduce(float(ke), op=MPI.SUM)
+        if self.fluid is not None:
+            ke += self.fluid.kinetic_energy()
+        return ke
 
     def potential_energy(self) -> float:
         """Potential energy −Σα ∫ ρα gα·x dV per metre of depth (J/m), buoyancy-reduced g."""
         nq = self._nq
         x, y = self._xc[:, 0], self._xc[:, 1]
         vol = self.vol.x.array[:nq]
-        pe = sum(-np.sum(p["gamma"] * c.x.array[:nq] * (p["gx"] * x + p["gy"] * y) * vol)
+        pe = sum(-np.sum(p["gamma"] * c.x.array[:nq] * (p["weight_gx"] * x + p["weight_gy"] * y)
+                         * vol)
                  for p, c in zip(self._params, self.cs))
         return self.comm.allreduce(float(pe), op=MPI.SUM)
 
@@ -696,4 +747,6 @@ class FEMMixture(FEMSolver):
         out["dofs"] = self.n_species * (nv + 2 * nq)
         out["species"] = self.n_species
         out["friction"] = "projection" if any(self.frictions) else "none"
+        if self.fluid is not None:
+            out["dofs"] += self.fluid.dofs()
         return out

@@ -126,15 +126,23 @@ class KEpsilon:
             c_old: local solid fractions at the start of the step (ρ0° and the face fractions).
             sides_old: the facets' cell fractions at the start of the step.
         """
-        s, fl, cst = self.s, self.fluid, self.constants
-        rho0 = (1.0 - c_old) * self.gamma0
-        mu_t = self.eddy_viscosity(c_old)
-        production = shear_production(mu_t, self.gradient())
+        s, fl = self.s, self.fluid
         fl._ucell.interpolate(s.u)
         fl._u0cell.interpolate(fl.u0)
         slip = slip_speed(fl._u0cell.x.array.reshape(-1, 2), fl._ucell.x.array.reshape(-1, 2))
         kd = drag_function(c_old, 1.0 - c_old, slip, fl.diameter, self.gamma0, fl.mu0)
-        work = drag_work([kd], [slip])
+        self.advance(c_old, sides_old, drag_work([kd], [slip]))
+
+    def advance(self, c_old, sides_old, work) -> None:
+        """Advance k and ε by Δt given the drag work W of the new velocities (local cells, W/m³).
+
+        :meth:`step` for one species; :mod:`femgran.fem.species_fluid` passes Σβ Kβ |u0 − uβ|²
+        (``c_old`` the mixture's total fraction, ``sides_old`` its facet sides).
+        """
+        s, fl, cst = self.s, self.fluid, self.constants
+        rho0 = (1.0 - c_old) * self.gamma0
+        mu_t = self.eddy_viscosity(c_old)
+        production = shear_production(mu_t, self.gradient())
         k, eps = self.k.x.array.copy(), self.epsilon.x.array.copy()
         src_k = k_source(rho0, k, eps, production, work)
         src_e = epsilon_source(rho0, k, eps, production, work, cst)
