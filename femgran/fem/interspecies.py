@@ -138,6 +138,7 @@ class JointFriction:
         active = [k for k, ok in enumerate(live) if ok]
         pushes = {k: self.links[k].transpose(mus[k]) for k in active}  # Cᵀμ
         own_imp = [np.zeros_like(v) for v in vel]  # Cᵀλ of every species
+        self.own_sweeps = 0  # the most Gauss–Seidel sweeps of the own projections (coupled)
         done = [False, False]  # per velocity component: its sweeps have stopped
         coupled = self._cross is not None and sum(fr is not None for fr in self.own) > 1
         iterations, sweeps = 0, 0
@@ -146,7 +147,8 @@ class JointFriction:
             # the own shear of all species for the current pair impulses: one projection each
             # (dry), or Gauss–Seidel over the species to OWN_TOL (coupled through the fluid:
             # the FV's coupled own QP, solved exactly)
-            for _ in range(MAX_OWN_SWEEPS if coupled else 1):
+            for inner in range(1, (MAX_OWN_SWEEPS if coupled else 1) + 1):
+                self.own_sweeps = max(self.own_sweeps, inner)
                 start = self._velocities(vel, own_imp, pushes)
                 for a, fr in enumerate(self.own):
                     if fr is None:
@@ -185,7 +187,7 @@ class JointFriction:
                                                initial=0.0)) for u, w in zip(after, before)),
                                 default=0.0)
                     done[c] = self.comm.allreduce(local, op=MPI.MAX) < SWEEP_TOL
-            if (not active and not coupled) or all(done):
+            if not active or all(done):  # the own projections alone: exact after one
                 break
         self.impulses = self._impulses(own_imp, pushes)
         after = self._velocities(vel, own_imp, pushes)

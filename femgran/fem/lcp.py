@@ -135,7 +135,7 @@ class BoundedVI:
         xs = self.x.getArray(readonly=True)
         self._residual(None, self.x, self.f)
         f = self.f.getArray(readonly=True)
-        with np.errstate(invalid="ignore"):  # d·(±inf) where d = 0 is discarded below
+        with np.errstate(invalid="ignore", over="ignore"):  # d·(±inf): d = 0 discarded below
             # d (x − clip(x − F/d, lo, hi)), multiplied through by d > 0
             nat = d * xs - np.clip(d * xs - f, d * lower, d * upper)
         nat = np.where(d > 0, nat, np.where(lower < upper, f, 0.0))

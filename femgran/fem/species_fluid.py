@@ -35,12 +35,14 @@ the VI fallback, Courant halving) is taken on collective reductions.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import dolfinx.fem.petsc
 import numpy as np
 import ufl
 from dolfinx import fem
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from femgran.closures.drag import drag_function, drag_work, slip_speed
@@ -154,6 +156,9 @@ class MixtureFluid(FluidPhase):
         self.vi = BoundedVI(self.J, prefix, opts, tol=PACKING_TOL)
         self._vi_options = (prefix, opts)
         self._vi_pivoting = None
+        self._retry_any = True
+        self._vi_semismooth = None  # vinewtonssls with MUMPS, built when both LUs failed
+        self.semismooth_solves = 0
         self._bt_vec = s.B.createVecRight()
 
     # ------------------------------------------------------------------------------------------
@@ -174,14 +179,21 @@ class MixtureFluid(FluidPhase):
         return 0.5 * self.gamma0 * s._sum((1.0 - cbar) * s.mass_geometric[:nv] * U**2)
 
     def _initialise_pressures(self) -> None:
-        """Pressures consistent with the initial state, by steps whose motion is discarded."""
+        """Pressures consistent with the initial state, by steps whose motion is discarded.
+
+        As :meth:`femgran.fv.species_fluid.MixtureFluid._initialise_pressures`: the pressures
+        and the friction impulses (the FV's joint impulses, the next solve's warm start, which
+        decides where its Gauss–Seidel sweeps stop) are kept, the motion is not.
+        """
         s = self.s
         for _ in range(INITIAL_PRESSURE_STEPS):
             state = s._save()
             self._step(check=False)
             p, p0 = s.p_species.x.array.copy(), self.p0.x.array.copy()
+            lams, mus = list(s._lams), list(s._mus)
             s._restore(state)
             s.p_species.x.array[:], self.p0.x.array[:] = p, p0
+            s._lams, s._mus = lams, mus
             s._sync()
         self._initialised = True
 
@@ -485,8 +497,53 @@ class MixtureFluid(FluidPhase):
         x, lower, upper = x.ravel(), lower.ravel(), upper.ravel()
         res = self._solve_vi(x, lower, upper)
         if not res.converged:
+            # the tolerance is on the volume rates themselves; the rows of a species were
+            # scaled by 1/Xβ, which for a species of share Xβ << 1 asks 1/Xβ times more (the
+            # FV's _physical_kkt)
+            weights = np.ones((nq, nb))
+            for a in range(n):
+                weights[:, a + 1] = s.scale.x.array[:nq] / s._row_scale[a].x.array[:nq]
+            error = self._physical_residual(x, lower, upper, weights.ravel())
+            res = dataclasses.replace(res, error=error, converged=error <= PACKING_TOL)
+        if not res.converged:
             raise SubSolveFailed(
                 f"fluid and species pressures not converged: error {res.error:.2e} after"
                 f" {res.iterations} SNES VI iterations (reason {res.reason})", s.t, s.n, "p0")
         x = x.reshape(nq, nb)
         return x[:, 0].copy(), x[:, 1:].copy(), res.iterations
+
+    def _solve_vi(self, x, lower, upper):
+        """:meth:`FluidPhase._solve_vi`, then the semismooth SNES VI with MUMPS from the guess.
+
+        Where fine grains are locked to the fluid the mixture and packing rows are nearly
+        dependent; the reduced-space Newton then cycled on A2.4 in water (2 cm, the initial
+        pressure steps: 100 iterations at a natural residual of 6e-6, with LU and with MUMPS),
+        the semismooth one converged in 2 iterations.
+        """
+        guess = x.copy()
+        res = super()._solve_vi(x, lower, upper)
+        if not res.converged:
+            if self._vi_semismooth is None:
+                prefix, opts = self._vi_options
+                self._vi_semismooth = BoundedVI(
+                    self.J, prefix + "semismooth_",
+                    {**opts, "snes_type": "vinewtonssls", "pc_factor_mat_solver_type": "mumps"},
+                    tol=PACKING_TOL)
+            x[:] = guess
+            self.vi.q.copy(self._vi_semismooth.q)
+            res = self._vi_semismooth.solve(x, lower, upper)
+            self.semismooth_solves += 1
+        return res
+
+    def _physical_residual(self, x, lower, upper, weights) -> float:
+        """The VI's natural residual with every row multiplied by ``weights`` (all ranks)."""
+        vi = self.vi
+        vi.x.setArray(x)
+        vi._residual(None, vi.x, vi.f)
+        f = vi.f.getArray(readonly=True)
+        d = self.J.getDiagonal().getArray(readonly=True)
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            nat = d * x - np.clip(d * x - f, d * lower, d * upper)
+        nat = np.where(d > 0, nat, np.where(lower < upper, f, 0.0))
+        local = float(np.max(np.abs(nat * weights), initial=0.0))
+        return self.s.comm.allreduce(local, op=MPI.MAX)
