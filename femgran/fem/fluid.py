@@ -350,7 +350,7 @@ class FluidPhase:
         self.gamma0 = scene.fluid.density
         self.mu0 = scene.fluid.viscosity
         self.no_slip = scene.boundary.fluid_wall == "no-slip"
-        V, Q, msh = s.V, s.Q, s.mesh
+        V, Q = s.V, s.Q
         self.u0 = fem.Function(V, name="u0_flux")
         self.p0 = fem.Function(Q, name="p_fluid")
         self._w = fem.Function(V)  # work
@@ -363,7 +363,7 @@ class FluidPhase:
         self.mixture_residual = 0.0
         self.pivoting_solves = 0  # joint pressure solves that needed the pivoting LU
         self._initialised = False
-        m, n = s.m, ufl.FacetNormal(msh)
+        m = s.m
         v, uu = ufl.TestFunction(V), ufl.TrialFunction(V)
         wall = 2.0 if self.no_slip else 0.0
         # viscosity μ0 (+ μT) of the cells, its vertex mean (the FV's corner values) and the

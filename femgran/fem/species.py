@@ -568,7 +568,6 @@ class FEMMixture(FEMSolver):
 
     def _joint_packing(self, pk: np.ndarray, c_old) -> tuple[np.ndarray, int]:
         """(vi) the joint packing VI of all species for the current iterate (module docs)."""
-        n, nq = self.n_species, self._nq
         self._packing_coefficients(c_old)
         return self._joint_packing_solve(pk, self.L_joint)
 

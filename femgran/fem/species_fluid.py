@@ -118,7 +118,6 @@ class MixtureFluid(FluidPhase):
         ref_x = self._ref_centre
         self.p0.x.array[:] = self.gamma0 * (s.gx * (xc[:, 0] - ref_x[0])
                                             + s.gy * (xc[:, 1] - ref_x[1]))
-        self._lam_joint = None
 
     def _build_block_solvers(self) -> None:
         s, nb = self.s, self.nb
@@ -162,14 +161,6 @@ class MixtureFluid(FluidPhase):
         self._bt_vec = s.B.createVecRight()
 
     # ------------------------------------------------------------------------------------------
-    def save(self):
-        """A copy of the fluid state (with the last friction impulses)."""
-        return super().save() + (self._lam_joint,)
-
-    def restore(self, state) -> None:
-        super().restore(state[:4])
-        self._lam_joint = state[4]
-
     def kinetic_energy(self) -> float:
         """½ Σ_e γ0 (1 − Σβ c̄β) ΔV_e u0_e² per metre of depth (J/m)."""
         s = self.s
@@ -368,6 +359,7 @@ class MixtureFluid(FluidPhase):
             for a in range(n):
                 s._courant(uk[a], old[0][a])
         faces = [self._donor(sides[a], uk[a], frozen[a]) for a in range(n)]
+        self.frozen = frozen  # the step's frozen facets of every species (diagnostics)
         for a in range(n):
             outflow = self._outflow(faces[a] * uk[a])
             c = s.cs[a].x
