@@ -33,8 +33,14 @@ species) is the FV's: bounded equal-and-opposite impulses on the relative link v
 every pair, solved with the species' own shear by the FV's Gauss–Seidel sweeps
 (:mod:`femgran.fem.interspecies`); it vanishes where the species move alike (split species).
 
-Not modelled here (:func:`femgran.fem.solver.check_supported` refuses them): a moving fluid,
-the collisional stress and the tensor form's viscous step.
+In a moving fluid (``physics.fluid = "laminar" | "k-epsilon"``) the step is
+:mod:`femgran.fem.species_fluid`'s (the FV's :mod:`femgran.fv.species_fluid`): per-species
+drag and buoyancy, the fluid momentum and the mixture constraint solved with the species'
+pressures; the weights of the grains (overburden, bed-link load, potential energy) are then
+reduced by γ0/γα, as the FV's.
+
+Not modelled here (:func:`femgran.fem.solver.check_supported` refuses them): the collisional
+stress and the tensor form's viscous step.
 """
 
 from __future__ import annotations
@@ -186,7 +192,7 @@ def _species_params(scene: Scene, sp) -> dict:
 
 
 class FEMMixture(FEMSolver):
-    """The RTCF1/DQ0 scheme for N >= 2 solid species, dry or with buoyancy (module docs).
+    """The RTCF1/DQ0 scheme for N >= 2 solid species, dry or in a fluid (module docs).
 
     :class:`FEMSolver` hands over to this class when the scene has several (or split)
     species. Attributes of :class:`FEMSolver` hold mixture totals here: c = Σ cα, p = Σ pα,

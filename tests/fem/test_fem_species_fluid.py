@@ -130,7 +130,8 @@ def test_steps_are_halved_in_a_moving_fluid_with_several_species():
     empty a cell (or whose VI fails) are redone as two half steps with the fluid's state
     restored (measured: steps 3, 20, 33, 38 and 39 of 40 halved, masses to 3e-16); without
     halvings the run stops at step 3."""
-    over = [x for x in BASE if not x.startswith("numerics.")] + WATER + ["numerics.fem.h=0.02"]
+    over = ([x for x in BASE if not x.startswith(("numerics.", "time."))] + WATER
+            + ["numerics.fem.h=0.02"])
     sol = FEMSolver(scenes.get("B1.1", over + ["numerics.fem.dt=0.01"]))
     m0 = sol.masses()
     halved = [k for k in range(1, 41) if sol.step().substeps > 1]
