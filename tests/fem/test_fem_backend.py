@@ -44,8 +44,8 @@ def no_mesh(monkeypatch):
     ("set1", DRY + ["geometry.mesh=tri"], "geometry.mesh: the fem backend's RTCF1/DQ0"),
     ("unstructured-set1", DRY, "geometry.mesh"),
     ("sloped-set1", DRY, "geometry.slope: the fem backend"),
-    ("A1.1", ["physics.collisions=false"], "physics.fluid: several species run dry or with"
-     " buoyancy only"),
+    ("A1.1", ["physics.collisions=false", "geometry.rotation=10"],
+     "geometry.rotation: the fem backend's moving fluid ('k-epsilon')"),
     ("set1", DRY[:2] + ["initial.split_fraction=0.5", "physics.coulomb=tensor",
                         "numerics.fem.friction=regularised"],
      "numerics.fem.friction: several species need the thesis's friction projection"),
