@@ -49,6 +49,7 @@ from femgran.closures.drag import drag_function, drag_work, slip_speed
 from femgran.fem.fluid import FluidPhase
 from femgran.fem.lcp import BoundedVI, set_options
 from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed, _options
+from femgran.fem.species import ABSENT, species_side_weights
 from femgran.fv.fluid import FREE_DONOR_ITERATIONS, INITIAL_PRESSURE_STEPS, MIXTURE_TOL
 from femgran.fv.solver import EMPTY, PACKING_TOL, SolverDiverged, StepInfo
 from femgran.fv.species_fluid import FREE_LOAD_ITERATIONS
@@ -73,7 +74,9 @@ class MixtureFluid(FluidPhase):
     """The ambient fluid coupled to the N species of a :class:`~femgran.fem.species.FEMMixture`.
 
     Attributes: as :class:`~femgran.fem.fluid.FluidPhase` (u0, p0, mixture_residual,
-    turbulence, pivoting_solves); ``diameters`` the N grain diameters (m).
+    turbulence, pivoting_solves); ``diameters`` the N grain diameters (m);
+    ``semismooth_solves`` the pressure solves that needed the semismooth VI; ``frozen`` the
+    last step's frozen facets of every species (local RT dofs).
     """
 
     def __init__(self, mixture):
@@ -98,8 +101,6 @@ class MixtureFluid(FluidPhase):
 
         sc = s.scale
         rows = [sc("+") * T[0]("+") - sc("-") * T[0]("-")]
-        from femgran.fem.species import species_side_weights
-
         for a in range(n):
             wp, wm = species_side_weights(s.cs[a], s._uks[a], nrm, s.c_star, s._packed_share[a])
             rs = s._row_scale[a]
@@ -232,7 +233,7 @@ class MixtureFluid(FluidPhase):
         masses = s._species_masses(cbar)
         m0 = np.where(inner > 0, self.gamma0 * o * s.mass_geometric, 1.0)
         ks = self._drag_species()
-        live = [(total > EMPTY * s.c_star) & (cbar[a] > 1.0e-12 * s.c_star) & (inner > 0)
+        live = [(total > EMPTY * s.c_star) & (cbar[a] > ABSENT * s.c_star) & (inner > 0)
                 for a in range(n)]
         kappa = [np.where(live[a], ks[a] * s.mass_geometric * dt, 0.0) for a in range(n)]
         # the per-facet mass-and-drag matrix M (fluid first), its inverse and the response R
