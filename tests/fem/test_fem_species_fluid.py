@@ -188,13 +188,17 @@ SCRIPT = textwrap.dedent(
 
 
 @pytest.mark.skipif(not MPIEXEC.exists(), reason="no mpiexec beside the interpreter")
-def test_binary_in_water_on_two_ranks_gives_the_serial_answer(tmp_path):
-    """B1.1 grains in laminar water with friction, 60 steps on 1 and 2 ranks.
+@pytest.mark.parametrize("name, over", [("B1.1", BASE + WATER), ("A1.4", BASE)],
+                         ids=["laminar-water", "k-epsilon-air"])
+def test_binary_in_a_fluid_on_two_ranks_gives_the_serial_answer(tmp_path, name, over):
+    """B1.1 grains in laminar water and A1.4 in k–ε air, with friction, 60 steps on 1 and 2
+    ranks.
 
     Measured at steps 20/40/60: the same fronts and fines' height, masses to 2e-16, kinetic
-    energy to 3e-16, largest fluid pressure to 3e-14 and corner pressure to 3e-14 relative,
-    with the same SIMPLE iterations (3, 4, 4) and frozen facets (12, 14, 8)."""
-    script = SCRIPT.format(over=BASE + WATER)
+    energy to 4e-16, largest fluid pressure to 3e-14 and corner pressure to 3e-14 relative,
+    with the same SIMPLE iterations (3, 4, 4 in water; 3, 3, 3 in air) and frozen facets (12,
+    14, 8; 3, 5, 18)."""
+    script = SCRIPT.format(over=over).replace('"B1.1"', repr(name))
     serial = run_on_ranks(tmp_path, script, "species_fluid_on_ranks.py", 1)
     parallel = run_on_ranks(tmp_path, script, "species_fluid_on_ranks.py", 2)
     assert serial[-1]["kinetic"] > 0.1  # flowing
