@@ -14,6 +14,9 @@ transport of c — the scheme of :mod:`femgran.fv` step for step.
 - :mod:`femgran.fem.fluid`: the ambient fluid (the two-phase step, mirroring the FV one) and
   the fluid alone on any mesh (:class:`~femgran.fem.fluid.FractionalStepFluid`, BDM1/DG0);
 - :mod:`femgran.fem.turbulence`: k–ε of the ambient fluid;
+- :mod:`femgran.fem.species`, :mod:`femgran.fem.interspecies`: N solid species (dry or with
+  buoyancy) and the Coulomb part of the solid–solid force;
+- :mod:`femgran.fem.species_fluid`: N solid species in a moving fluid;
 - :mod:`femgran.fem.mesh`: the channel mesh with shared-facet ghosts, deposit-profile bins;
 - :mod:`femgran.fem.output`: the VTX ParaView writer.
 

@@ -71,8 +71,8 @@ def test_frictionless_binary_in_k_epsilon_air_is_the_fv_scheme_to_round_off():
     """A1.4 (0.2 + 3 mm in air, k–ε), frictionless, 0.1 s: drag of both sizes, buoyancy, the
     turbulence with the summed drag work and the mixture constraint are the FV's to round-off.
 
-    Measured: fronts 1e-12 m, centres of mass 2e-13 m, segregation index 3e-13, corner pressure
-    2e-8 Pa of 2 kPa (see the module docstring for the command)."""
+    Measured: fronts 1.3e-12 m, centres of mass 2e-13 m, segregation index 4e-13, corner pressure
+    7e-8 Pa of 2.7 kPa (``python -m pytest tests/fem/test_fem_species_fluid.py -k k_epsilon``)."""
     s = scenes.get("A1.4", BASE + ["time.t_end=0.1", "physics.friction=false"])
     assert s.physics.fluid == "k-epsilon"
     d, names = differences(s)
