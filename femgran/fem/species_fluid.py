@@ -496,7 +496,11 @@ class MixtureFluid(FluidPhase):
             weights = np.ones((nq, nb))
             for a in range(n):
                 weights[:, a + 1] = s.scale.x.array[:nq] / s._row_scale[a].x.array[:nq]
-            error = self._physical_residual(x, lower, upper, weights.ravel())
+            weights = weights.ravel()
+            error = self._physical_residual(x, lower, upper, weights)
+            if error > PACKING_TOL:  # one refinement step on the free set, as the FV's
+                self._refine(x, lower, upper)
+                error = self._physical_residual(x, lower, upper, weights)
             res = dataclasses.replace(res, error=error, converged=error <= PACKING_TOL)
         if not res.converged:
             raise SubSolveFailed(
@@ -527,6 +531,36 @@ class MixtureFluid(FluidPhase):
             res = self._vi_semismooth.solve(x, lower, upper)
             self.semismooth_solves += 1
         return res
+
+    def _refine(self, x, lower, upper) -> None:
+        """One step of iterative refinement on the free set of ``x`` (in place; MUMPS LU).
+
+        The FV's :func:`femgran.fv.species_fluid._physical_kkt`: the active set is kept and
+        J_ff δ = −F_f removes what the VI's Newton steps left (reduced systems of condition
+        4e9 on A2.4 in water, where the reduced-space VI stalls at 3e-5).
+        """
+        comm = self.s.comm
+        vi = self.vi
+        vi.x.setArray(x)
+        vi._residual(None, vi.x, vi.f)
+        f = vi.f.getArray(readonly=True)
+        free = (x > lower) & (x < upper)
+        start = self.J.getOwnershipRange()[0]
+        rows = PETSc.IS().createGeneral((np.nonzero(free)[0] + start).astype(PETSc.IntType),
+                                        comm=comm)
+        sub = self.J.createSubMatrix(rows, rows)
+        rhs, delta = sub.createVecLeft(), sub.createVecRight()
+        rhs.setArray(-f[free])
+        ksp = PETSc.KSP().create(comm)
+        ksp.setOperators(sub)
+        ksp.setType(PETSc.KSP.Type.PREONLY)
+        ksp.getPC().setType(PETSc.PC.Type.LU)
+        ksp.getPC().setFactorSolverType("mumps")
+        ksp.solve(rhs, delta)
+        if ksp.getConvergedReason() >= 0:
+            x[free] += delta.getArray(readonly=True)
+        for obj in (ksp, rhs, delta, sub, rows):
+            obj.destroy()
 
     def _physical_residual(self, x, lower, upper, weights) -> float:
         """The VI's natural residual with every row multiplied by ``weights`` (all ranks)."""
