@@ -411,7 +411,6 @@ class FluidPhase:
         self.vi = BoundedVI(self.J, prefix, opts, tol=PACKING_TOL)
         self._vi_options = (prefix, opts)
         self._vi_pivoting = None  # MUMPS, built when PETSc's LU meets a zero pivot
-        self._retry_any = False  # MUMPS also after other failures (the N-species subclass)
         self._bt_vec = s.B.createVecRight()
 
     def _build_geometry(self) -> None:
@@ -774,8 +773,7 @@ class FluidPhase:
         """The joint pressure VI (``vi``, its ``q`` set) from ``x`` (in place), MUMPS fallback."""
         guess = x.copy()
         res = self.vi.solve(x, lower, upper)
-        if not res.converged and (res.reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE
-                                  or self._retry_any):
+        if not res.converged and res.reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
             # the reduced systems are not symmetric; PETSc's own LU does not pivot and met a
             # zero pivot near rest (set 4, a = 2, 2 cm cells, t = 1.52 s): MUMPS pivots, but
             # costs twice as much per solve, so it is the fallback (collective: SNES's reason)

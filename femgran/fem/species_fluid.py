@@ -156,7 +156,6 @@ class MixtureFluid(FluidPhase):
         self.vi = BoundedVI(self.J, prefix, opts, tol=PACKING_TOL)
         self._vi_options = (prefix, opts)
         self._vi_pivoting = None
-        self._retry_any = True
         self._vi_semismooth = None  # vinewtonssls with MUMPS, built when both LUs failed
         self.semismooth_solves = 0
         self._bt_vec = s.B.createVecRight()
@@ -488,20 +487,13 @@ class MixtureFluid(FluidPhase):
             lower[self._ref, 0] = upper[self._ref, 0] = 0.0
             x[self._ref, 0] = 0.0
         x, lower, upper = x.ravel(), lower.ravel(), upper.ravel()
-        res = self._solve_vi(x, lower, upper)
-        if not res.converged:
-            # the tolerance is on the volume rates themselves; the rows of a species were
-            # scaled by 1/Xβ, which for a species of share Xβ << 1 asks 1/Xβ times more (the
-            # FV's _physical_kkt)
-            weights = np.ones((nq, nb))
-            for a in range(n):
-                weights[:, a + 1] = s.scale.x.array[:nq] / s._row_scale[a].x.array[:nq]
-            weights = weights.ravel()
-            error = self._physical_residual(x, lower, upper, weights)
-            if error > PACKING_TOL:  # one refinement step on the free set, as the FV's
-                self._refine(x, lower, upper)
-                error = self._physical_residual(x, lower, upper, weights)
-            res = dataclasses.replace(res, error=error, converged=error <= PACKING_TOL)
+        # the tolerance is on the volume rates themselves; the rows of a species were scaled
+        # by 1/Xβ, which for a species of share Xβ << 1 asks 1/Xβ times more (the FV's
+        # _physical_kkt): a VI stopped above it is judged on the unscaled rows
+        weights = np.ones((nq, nb))
+        for a in range(n):
+            weights[:, a + 1] = s.scale.x.array[:nq] / s._row_scale[a].x.array[:nq]
+        res = self._solve_vi(x, lower, upper, weights.ravel())
         if not res.converged:
             raise SubSolveFailed(
                 f"fluid and species pressures not converged: error {res.error:.2e} after"
@@ -509,27 +501,52 @@ class MixtureFluid(FluidPhase):
         x = x.reshape(nq, nb)
         return x[:, 0].copy(), x[:, 1:].copy(), res.iterations
 
-    def _solve_vi(self, x, lower, upper):
-        """:meth:`FluidPhase._solve_vi`, then the semismooth SNES VI with MUMPS from the guess.
+    def _solve_vi(self, x, lower, upper, weights):
+        """The joint VI from ``x`` (in place): PETSc's LU, then MUMPS, then the semismooth VI.
 
-        Where fine grains are locked to the fluid the mixture and packing rows are nearly
-        dependent; the reduced-space Newton then cycled on A2.4 in water (2 cm, the initial
-        pressure steps: 100 iterations at a natural residual of 6e-6, with LU and with MUMPS),
-        the semismooth one converged in 2 iterations.
+        Reduced-space Newton with PETSc's LU, then with MUMPS, then the semismooth SNES VI with
+        MUMPS, each from the guess.
+
+        A solve stopped above the tolerance is accepted when its natural residual on the
+        unscaled rows (``weights``), after one refinement step on its free set (:meth:`_refine`),
+        is below it. Where fine grains are locked to the fluid the mixture and packing rows are
+        nearly dependent (A2.4 in water at 2 cm: condition 4e9 on the free set); there the
+        reduced-space Newton cycled (100 iterations at a natural residual of 6e-6, with LU and
+        with MUMPS) and the semismooth one converged in 2 iterations.
         """
         guess = x.copy()
-        res = super()._solve_vi(x, lower, upper)
-        if not res.converged:
-            if self._vi_semismooth is None:
-                prefix, opts = self._vi_options
-                self._vi_semismooth = BoundedVI(
-                    self.J, prefix + "semismooth_",
-                    {**opts, "snes_type": "vinewtonssls", "pc_factor_mat_solver_type": "mumps"},
-                    tol=PACKING_TOL)
-            x[:] = guess
-            self.vi.q.copy(self._vi_semismooth.q)
-            res = self._vi_semismooth.solve(x, lower, upper)
-            self.semismooth_solves += 1
+        prefix, opts = self._vi_options
+        for stage in ("lu", "mumps", "semismooth"):
+            if stage == "mumps":
+                if self._vi_pivoting is None:
+                    self._vi_pivoting = BoundedVI(
+                        self.J, prefix + "pivoting_",
+                        {**opts, "pc_factor_mat_solver_type": "mumps"}, tol=PACKING_TOL)
+                vi = self._vi_pivoting
+                self.pivoting_solves += 1
+            elif stage == "semismooth":
+                if self._vi_semismooth is None:
+                    self._vi_semismooth = BoundedVI(
+                        self.J, prefix + "semismooth_",
+                        {**opts, "snes_type": "vinewtonssls",
+                         "pc_factor_mat_solver_type": "mumps"}, tol=PACKING_TOL)
+                vi = self._vi_semismooth
+                self.semismooth_solves += 1
+            else:
+                vi = self.vi
+            if vi is not self.vi:
+                self.vi.q.copy(vi.q)
+                x[:] = guess
+            res = vi.solve(x, lower, upper)
+            if res.converged:
+                return res
+            error = self._physical_residual(x, lower, upper, weights)
+            if error > PACKING_TOL:  # one refinement step on the free set, as the FV's
+                self._refine(x, lower, upper)
+                error = self._physical_residual(x, lower, upper, weights)
+            res = dataclasses.replace(res, error=error, converged=error <= PACKING_TOL)
+            if res.converged:
+                return res
         return res
 
     def _refine(self, x, lower, upper) -> None:
