@@ -396,21 +396,8 @@ class FluidPhase:
                                            comm=s.comm)
         self._sol = PETSc.Vec().createNest([self.A0.createVecRight(), s.A.createVecRight()],
                                            comm=s.comm)
-        prefix, opts = _options(s.scene, "fluid_predictor")
-        ksp = PETSc.KSP().create(s.comm)
-        ksp.setOptionsPrefix(prefix)
-        ksp.setOperators(self.N)
-        pc = ksp.getPC()
-        pc.setType(PETSc.PC.Type.PYTHON)
         self._pair = _PairInverse()
-        pc.setPythonContext(self._pair)
-        set_options(prefix, opts, ksp.setFromOptions)
-        self.ksp = ksp
-        self.J = dolfinx.fem.petsc.create_matrix(self.f_joint)
-        prefix, opts = _options(s.scene, "fluid_pressure")
-        self.vi = BoundedVI(self.J, prefix, opts, tol=PACKING_TOL)
-        self._vi_options = (prefix, opts)
-        self._vi_pivoting = None  # MUMPS, built when PETSc's LU meets a zero pivot
+        self._coupled_solvers(self._pair)
         self._bt_vec = s.B.createVecRight()
 
     def _build_geometry(self) -> None:
@@ -469,6 +456,28 @@ class FluidPhase:
         arr = out.getArray(readonly=True).copy()
         out.destroy()
         return arr
+
+    def _coupled_solvers(self, context) -> None:
+        """The coupled predictor's KSP and the joint pressure VI (also the species fluid's).
+
+        The KSP solves ``self.N``, preconditioned by the Python PC ``context`` (the exact
+        per-facet inverse); the VI's operator is ``f_joint``.
+        """
+        s = self.s
+        prefix, opts = _options(s.scene, "fluid_predictor")
+        ksp = PETSc.KSP().create(s.comm)
+        ksp.setOptionsPrefix(prefix)
+        ksp.setOperators(self.N)
+        pc = ksp.getPC()
+        pc.setType(PETSc.PC.Type.PYTHON)
+        pc.setPythonContext(context)
+        set_options(prefix, opts, ksp.setFromOptions)
+        self.ksp = ksp
+        self.J = dolfinx.fem.petsc.create_matrix(self.f_joint)
+        prefix, opts = _options(s.scene, "fluid_pressure")
+        self.vi = BoundedVI(self.J, prefix, opts, tol=PACKING_TOL)
+        self._vi_options = (prefix, opts)
+        self._vi_pivoting = None  # MUMPS, built when PETSc's LU meets a zero pivot
 
     # ------------------------------------------------------------------------------------------
     # state for the backend interface

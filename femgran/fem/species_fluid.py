@@ -47,8 +47,8 @@ from petsc4py import PETSc
 
 from femgran.closures.drag import drag_function, drag_work, slip_speed
 from femgran.fem.fluid import FluidPhase
-from femgran.fem.lcp import BoundedVI, set_options
-from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed, _options
+from femgran.fem.lcp import BoundedVI
+from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed
 from femgran.fem.species import ABSENT, species_side_weights
 from femgran.fv.fluid import FREE_DONOR_ITERATIONS, INITIAL_PRESSURE_STEPS, MIXTURE_TOL
 from femgran.fv.solver import EMPTY, PACKING_TOL, SolverDiverged, StepInfo
@@ -141,21 +141,8 @@ class MixtureFluid(FluidPhase):
                                            comm=s.comm)
         self._sol = PETSc.Vec().createNest([s.A.createVecRight() for _ in range(nb)],
                                            comm=s.comm)
-        prefix, opts = _options(s.scene, "fluid_predictor")
-        ksp = PETSc.KSP().create(s.comm)
-        ksp.setOptionsPrefix(prefix)
-        ksp.setOperators(self.N)
-        pc = ksp.getPC()
-        pc.setType(PETSc.PC.Type.PYTHON)
         self._block = _BlockInverse()
-        pc.setPythonContext(self._block)
-        set_options(prefix, opts, ksp.setFromOptions)
-        self.ksp = ksp
-        self.J = dolfinx.fem.petsc.create_matrix(self.f_joint)
-        prefix, opts = _options(s.scene, "fluid_pressure")
-        self.vi = BoundedVI(self.J, prefix, opts, tol=PACKING_TOL)
-        self._vi_options = (prefix, opts)
-        self._vi_pivoting = None
+        self._coupled_solvers(self._block)
         self._vi_semismooth = None  # vinewtonssls with MUMPS, built when both LUs failed
         self.semismooth_solves = 0
         self._bt_vec = s.B.createVecRight()
