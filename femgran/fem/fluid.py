@@ -63,7 +63,7 @@ from petsc4py import PETSc
 
 from femgran.closures.drag import drag_function, slip_speed
 from femgran.fem import terms
-from femgran.fem.lcp import BoundedVI, set_options
+from femgran.fem.lcp import PIVOTING, BoundedVI, set_options
 from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed, _options
 from femgran.fv.fluid import FREE_DONOR_ITERATIONS, INITIAL_PRESSURE_STEPS, MIXTURE_TOL
 from femgran.fv.solver import EMPTY, PACKED, PACKING_TOL, SolverDiverged, StepInfo
@@ -790,7 +790,7 @@ class FluidPhase:
                 prefix, opts = self._vi_options
                 self._vi_pivoting = BoundedVI(
                     self.J, prefix + "pivoting_",
-                    {**opts, "pc_factor_mat_solver_type": "mumps"}, tol=PACKING_TOL)
+                    {**opts, **PIVOTING}, tol=PACKING_TOL)
             x[:] = guess
             self.vi.q.copy(self._vi_pivoting.q)
             res = self._vi_pivoting.solve(x, lower, upper)

@@ -38,7 +38,7 @@ from dolfinx import fem
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from femgran.fem.lcp import BoundedVI, VIResult
+from femgran.fem.lcp import PARALLEL_CHAINS, BoundedVI, VIResult
 from femgran.meshing import TAGS
 
 __all__ = ["LinkFriction", "Overburden", "SHIFT", "link_jump", "link_length"]
@@ -162,7 +162,7 @@ class LinkFriction:
         self.A.setDiagonal(zero, addv=PETSc.InsertMode.ADD_VALUES)
         self.A.assemble()
         zero.destroy()
-        self.vi = BoundedVI(self.A, prefix, options, tol=tol)
+        self.vi = BoundedVI(self.A, prefix, options, tol=tol, parallel=PARALLEL_CHAINS)
         self._b = self.C.createVecLeft()
         self._lam = self.C.createVecLeft()
         self._impulse = self.C.createVecRight()

@@ -33,7 +33,8 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-__all__ = ["DEFAULT_OPTIONS", "RESTARTS", "BoundedVI", "VIResult"]
+__all__ = ["DEFAULT_OPTIONS", "PARALLEL_CHAINS", "PARALLEL_DIRECT", "PIVOTING", "RESTARTS",
+           "BoundedVI", "VIResult"]
 
 #: Further SNES solves from the last iterate while its natural residual is above the tolerance
 #: and each one at least halves it.
@@ -50,7 +51,41 @@ DEFAULT_OPTIONS: dict[str, object] = {
     # coarse for friction impulses of 1e-5 kg m/s per m)
     "snes_vi_zero_tolerance": 1.0e-16,
     "ksp_type": "preonly",
-    "pc_type": "lu",  # PETSc's own in serial (40 % faster on the friction chains), else MUMPS
+    "pc_type": "lu",  # PETSc's own (40 % faster on the friction chains than MUMPS)
+    "pc_factor_mat_solver_type": "petsc",
+}
+
+#: The reduced systems' direct solve on several ranks: every rank gathers the whole system and
+#: factors it with PETSc's own LU (PCREDUNDANT). MUMPS, used before, cost per solve on 2 ranks
+#: 3× the serial LU for the joint fluid/packing pressure and 20× for the friction chains (set 1,
+#: a = 3, 1 cm cells, k–ε air, to 0.1 s: pressure 15.5 s, friction 73 s against 4.5 s and —
+#: with :data:`PARALLEL_CHAINS` — 3.6 s; serial 5.1 s and 2.4 s; same front, kinetic energy and
+#: corner pressure to 10 digits; /tmp-free command in tests/fem/test_fem_mpi.py's docstring).
+#: Each rank holds the whole reduced system: on many ranks MUMPS may scale better (not
+#: measured); a scene chooses it with ``numerics.fem.petsc_options.<sub-step>.pc_type = "lu"``
+#: and ``pc_factor_mat_solver_type = "mumps"``.
+PARALLEL_DIRECT: dict[str, object] = {
+    "pc_type": "redundant",
+    "redundant_pc_type": "lu",
+    "redundant_pc_factor_mat_solver_type": "petsc",
+}
+
+#: A pivoting direct solve (MUMPS, on any number of ranks): the fallback where PETSc's LU meets
+#: a zero pivot.
+PIVOTING: dict[str, object] = {"pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+
+#: The friction chains' reduced systems on several ranks (SPD: C M⁻¹ Cᵀ plus its shift):
+#: conjugate gradients, block Jacobi with PETSc's LU of each rank's block in the dof order. A
+#: chain lies mostly within one rank, so CG converges in a few iterations; faster than
+#: :data:`PARALLEL_DIRECT` there (3.6 s against 14.5 s on the case above).
+PARALLEL_CHAINS: dict[str, object] = {
+    "ksp_type": "cg",
+    "pc_type": "bjacobi",
+    "sub_pc_type": "lu",
+    "sub_pc_factor_mat_ordering_type": "natural",
+    "ksp_rtol": 1.0e-14,
+    "ksp_atol": 1.0e-30,
+    "ksp_max_it": 1000,
 }
 
 
@@ -72,13 +107,15 @@ class BoundedVI:
         prefix: PETSc options prefix of the SNES and its KSP.
         options: PETSc options (without the prefix), applied over :data:`DEFAULT_OPTIONS`.
         tol: accepted natural residual (units of F).
+        parallel: the linear solve's options on several ranks, over :data:`DEFAULT_OPTIONS`
+            and under ``options`` (default :data:`PARALLEL_DIRECT`).
 
     Attributes:
         q: the constant part of F (set its owned values before :meth:`solve`).
     """
 
     def __init__(self, A: PETSc.Mat, prefix: str, options: dict | None = None,
-                 tol: float = 1.0e-10):
+                 tol: float = 1.0e-10, parallel: dict | None = None):
         self.A = A
         self.tol = tol
         self.q = A.createVecLeft()
@@ -88,8 +125,9 @@ class BoundedVI:
         self.upper = A.createVecRight()
         snes = PETSc.SNES().create(A.getComm())
         snes.setOptionsPrefix(prefix)
-        solver = "mumps" if A.getComm().getSize() > 1 else "petsc"
-        defaults = {**DEFAULT_OPTIONS, "pc_factor_mat_solver_type": solver}
+        defaults = dict(DEFAULT_OPTIONS)
+        if A.getComm().getSize() > 1:
+            defaults.update(PARALLEL_DIRECT if parallel is None else parallel)
         set_options(prefix, {**defaults, **(options or {})}, snes.setFromOptions)
         snes.setFunction(self._residual, self.f)
         snes.setJacobian(self._jacobian, A, A)

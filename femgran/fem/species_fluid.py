@@ -47,7 +47,7 @@ from petsc4py import PETSc
 
 from femgran.closures.drag import drag_function, drag_work, slip_speed
 from femgran.fem.fluid import FluidPhase
-from femgran.fem.lcp import BoundedVI
+from femgran.fem.lcp import PIVOTING, BoundedVI
 from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed
 from femgran.fem.species import ABSENT, species_side_weights
 from femgran.fv.fluid import FREE_DONOR_ITERATIONS, INITIAL_PRESSURE_STEPS, MIXTURE_TOL
@@ -508,15 +508,15 @@ class MixtureFluid(FluidPhase):
                 if self._vi_pivoting is None:
                     self._vi_pivoting = BoundedVI(
                         self.J, prefix + "pivoting_",
-                        {**opts, "pc_factor_mat_solver_type": "mumps"}, tol=PACKING_TOL)
+                        {**opts, **PIVOTING}, tol=PACKING_TOL)
                 vi = self._vi_pivoting
                 self.pivoting_solves += 1
             elif stage == "semismooth":
                 if self._vi_semismooth is None:
                     self._vi_semismooth = BoundedVI(
                         self.J, prefix + "semismooth_",
-                        {**opts, "snes_type": "vinewtonssls",
-                         "pc_factor_mat_solver_type": "mumps"}, tol=PACKING_TOL)
+                        {**opts, **PIVOTING, "snes_type": "vinewtonssls"},
+                        tol=PACKING_TOL)
                 vi = self._vi_semismooth
                 self.semismooth_solves += 1
             else:

@@ -116,7 +116,7 @@ from petsc4py import PETSc
 
 from femgran.closures import kinetic
 from femgran.fem.friction import _drop_small
-from femgran.fem.lcp import set_options
+from femgran.fem.lcp import PARALLEL_DIRECT, set_options
 from femgran.meshing import TAGS
 
 __all__ = ["ViscousStep", "jump_lifting", "rheology_pressure", "DEFAULT_OPTIONS", "FORMS"]
@@ -125,9 +125,12 @@ __all__ = ["ViscousStep", "jump_lifting", "rheology_pressure", "DEFAULT_OPTIONS"
 FORMS = {"tensor": ufl.sym, "thesis": lambda grad: grad}
 
 #: Default options of the viscous solve: the matrix is symmetric positive definite but its
-#: viscosity spans η_min .. η_max (1e5 Pa s): a direct solve (PETSc's LU in serial, MUMPS in
-#: parallel), as in the prototype.
-DEFAULT_OPTIONS: dict[str, object] = {"ksp_type": "preonly", "pc_type": "lu"}
+#: viscosity spans η_min .. η_max (1e5 Pa s): a direct solve, as in the prototype — PETSc's LU
+#: in serial, on several ranks every rank's LU of the gathered system
+#: (:data:`femgran.fem.lcp.PARALLEL_DIRECT`; MUMPS took 18.1 s against 11.7 s for the
+#: friction phase of the dry a = 2 column, 1 cm cells, to 0.2 s on 2 ranks, loaded machine).
+DEFAULT_OPTIONS: dict[str, object] = {"ksp_type": "preonly", "pc_type": "lu",
+                                      "pc_factor_mat_solver_type": "petsc"}
 
 
 def rheology_pressure(p, c_above, weight_density, dy: float, c_star: float) -> np.ndarray:
@@ -297,8 +300,8 @@ class ViscousStep:
         ksp = PETSc.KSP().create(self.comm)
         ksp.setOptionsPrefix(prefix)
         ksp.setOperators(self.A)
-        solver = "mumps" if self.comm.size > 1 else "petsc"
-        opts = {**DEFAULT_OPTIONS, "pc_factor_mat_solver_type": solver, **(options or {})}
+        parallel = PARALLEL_DIRECT if self.comm.size > 1 else {}
+        opts = {**DEFAULT_OPTIONS, **parallel, **(options or {})}
         set_options(prefix, opts, ksp.setFromOptions)
         self.ksp = ksp
         self.last = {}  # diagnostics of the last update (η ranges)
