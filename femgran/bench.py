@@ -134,6 +134,10 @@ METHODS: tuple[Method, ...] = (
     Method("fem rt0-dg0 tensor regularised", "fem",
            ("physics.coulomb=tensor", "numerics.fem.friction=regularised"),
            "numerics.fem.sign_width"),
+    # the thesis's component form as the lab-frame viscous step (femgran.fem.viscous)
+    Method("fem rt0-dg0 thesis regularised", "fem",
+           ("physics.coulomb=thesis", "numerics.fem.friction=regularised"),
+           "numerics.fem.sign_width"),
     Method("fem rt0-dg0 tensor mu(I)", "fem",
            ("physics.coulomb=tensor", "numerics.fem.friction=regularised",
             "physics.rheology=mu_i"), "numerics.fem.sign_width"),

@@ -48,12 +48,18 @@ class Measures:
         dx_vertex: cell integral with the vertex (trapezoidal) rule: lumps the RT mass.
         dx_midpoints: cell integral at the four facet midpoints of the reference square,
             weight 1/4 each (exact for bilinear integrands in each direction).
-        dS, ds: interior and exterior facet measures.
+        dS: interior facet measure with the one-point (midpoint) rule: every ``dS`` integrand
+            of the scheme is a product of DQ0 values and RT normal components, constant
+            along a facet, so one point is exact; UFL's estimated degree took two points and
+            cost 18 % more per assembly of the joint pressure operator (9000 cells: 49 against
+            60 ms with its right-hand side; the FEM–FV cross-checks unchanged).
+        ds: exterior facet measure.
         dS_vertex, ds_vertex: facet integrals at the two facet end points, weight 1/2 each.
     """
 
     def __init__(self, mesh):
         vertex = {"quadrature_rule": "vertex", "quadrature_degree": 1}
+        midpoint = {"quadrature_degree": 1}  # one Gauss point: the facet midpoint
         midpoints = {
             "quadrature_rule": "custom",
             "quadrature_points": np.array([[0.5, 0.0], [0.0, 0.5], [1.0, 0.5], [0.5, 1.0]]),
@@ -63,7 +69,7 @@ class Measures:
         self.dx = ufl.Measure("dx", domain=mesh)
         self.dx_vertex = ufl.Measure("dx", domain=mesh, metadata=vertex)
         self.dx_midpoints = ufl.Measure("dx", domain=mesh, metadata=midpoints)
-        self.dS = ufl.Measure("dS", domain=mesh)
+        self.dS = ufl.Measure("dS", domain=mesh, metadata=midpoint)
         self.ds = ufl.Measure("ds", domain=mesh)
         self.dS_vertex = ufl.Measure("dS", domain=mesh, metadata=vertex)
         self.ds_vertex = ufl.Measure("ds", domain=mesh, metadata=vertex)
