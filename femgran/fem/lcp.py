@@ -19,7 +19,7 @@ max_i |A_ii (x_i − clip(x_i − F_i/A_ii, lower_i, upper_i))| in the units of 
 every solve (for x >= 0 it is max_i |min(A_ii x_i, F_i)|).
 
 On the friction problem the reduced systems hold chains of links that are singular up to a
-small diagonal shift (:data:`femgran.fem.friction.SHIFT`); with the FV scheme's relative shift
+small diagonal shift (:data:`femgran.fem.friction.SHIFT`); with a relative shift of
 1e-12 the direct solves are too inexact and the active set cycles (measured: 50+ iterations
 at a natural residual of 3e-7 m/s for a layer at rest on a 20° bed, and the same with a
 primal–dual active set method on PETSc); with 1e-9 it converges in 2–6 iterations.
@@ -57,10 +57,12 @@ DEFAULT_OPTIONS: dict[str, object] = {
 
 #: The reduced systems' direct solve on several ranks: every rank gathers the whole system and
 #: factors it with PETSc's own LU (PCREDUNDANT). MUMPS, used before, cost per solve on 2 ranks
-#: 3× the serial LU for the joint fluid/packing pressure and 20× for the friction chains (set 1,
+#: 3× the serial LU for the joint fluid/packing pressure and 20–30× for the friction chains (set 1,
 #: a = 3, 1 cm cells, k–ε air, to 0.1 s: pressure 15.5 s, friction 73 s against 4.5 s and —
 #: with :data:`PARALLEL_CHAINS` — 3.6 s; serial 5.1 s and 2.4 s; same front, kinetic energy and
-#: corner pressure to 10 digits; /tmp-free command in tests/fem/test_fem_mpi.py's docstring).
+#: corner pressure to 10 digits; loaded machine; ``mpiexec -n 2 femgran run set1 --backend fem
+#: --set initial.aspect_ratio=3 --set geometry.length=1.5 --set numerics.fem.h=0.01 --set
+#: time.t_end=0.1``, ``wall_time_per_phase_s`` of its summary.json).
 #: Each rank holds the whole reduced system: on many ranks MUMPS may scale better (not
 #: measured); a scene chooses it with ``numerics.fem.petsc_options.<sub-step>.pc_type = "lu"``
 #: and ``pc_factor_mat_solver_type = "mumps"``.
