@@ -226,7 +226,7 @@ class StaggeredViscosity:
 
 
 class CellGradient:
-    """∂u_i/∂x_j of an RT velocity at the cell centres, as the FV's (``_cell_gradient``).
+    """∂u_i/∂x_j of an RT velocity at the cell centres, as the FV's (``Grid.cell_gradient``).
 
     Normal derivatives from the cell's facets (exact on RTCF1), tangential ones central
     differences of the cell-centre velocities (one-sided at walls), written as facet sums

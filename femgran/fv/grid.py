@@ -155,6 +155,26 @@ class Grid:
         """Donor-cell value of q at interior v faces for the velocity v_int (nx, ny − 1)."""
         return np.where(v_int >= 0.0, q[:, :-1], q[:, 1:])
 
+    @staticmethod
+    def cell_average(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Face velocities (walls included) averaged to the cell centres (m/s)."""
+        return 0.5 * (u[1:, :] + u[:-1, :]), 0.5 * (v[:, 1:] + v[:, :-1])
+
+    def cell_gradient(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Velocity gradient ∂u_i/∂x_j at the cell centres, shape (nx, ny, 2, 2) (1/s).
+
+        The normal derivatives from the cell's two faces; the tangential ones from the
+        cell-centred velocities (central inside, one-sided at the walls). Used by the
+        collisional stress and by k–ε's shear production.
+        """
+        uc, vc = self.cell_average(u, v)
+        grad = np.zeros((self.nx, self.ny, 2, 2))
+        grad[..., 0, 0] = (u[1:, :] - u[:-1, :]) / self.dx
+        grad[..., 1, 1] = (v[:, 1:] - v[:, :-1]) / self.dy
+        grad[..., 0, 1] = np.gradient(uc, self.dy, axis=1)
+        grad[..., 1, 0] = np.gradient(vc, self.dx, axis=0)
+        return grad
+
     def divergence(self, fu: np.ndarray, fv: np.ndarray) -> np.ndarray:
         """Net outflow of each cell (m^2/s) for face fluxes per unit length on interior faces."""
         out = np.zeros((self.nx, self.ny))

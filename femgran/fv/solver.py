@@ -326,7 +326,7 @@ class FVSolver:
 
     def cell_velocity(self) -> tuple[np.ndarray, np.ndarray]:
         """Face velocities averaged to cell centres (m/s), for output."""
-        return 0.5 * (self.u[1:, :] + self.u[:-1, :]), 0.5 * (self.v[:, 1:] + self.v[:, :-1])
+        return self.grid.cell_average(self.u, self.v)
 
     # ------------------------------------------------------------------------------------------
     def step(self) -> StepInfo:
@@ -537,12 +537,7 @@ class FVSolver:
         gr = self.grid
         sp_ = self.scene.species[0]
         u, v = self.u, self.v
-        uc, vc = self.cell_velocity()
-        grad = np.zeros((gr.nx, gr.ny, 2, 2))
-        grad[..., 0, 0] = (u[1:, :] - u[:-1, :]) / gr.dx
-        grad[..., 1, 1] = (v[:, 1:] - v[:, :-1]) / gr.dy
-        grad[..., 0, 1] = np.gradient(uc, gr.dy, axis=1)
-        grad[..., 1, 0] = np.gradient(vc, gr.dx, axis=0)
+        grad = gr.cell_gradient(u, v)
         temp = granular_temperature(shear_rate(grad), sp_.diameter)
         has = c > EMPTY * self.c_star
         mu = np.where(has, collisional_viscosity(c, temp, sp_.diameter, sp_.density,

@@ -31,6 +31,7 @@ from femgran.closures.turbulence import (
     k_source,
     shear_production,
 )
+from femgran.fv.grid import Grid
 
 __all__ = ["KEpsilon", "K_SEED"]
 
@@ -84,8 +85,8 @@ class KEpsilon:
             dt: time step (s).
         """
         u0, v0 = fluid_velocities
-        slip = slip_speed(np.stack(_cell_average(u0, v0), axis=-1),
-                          np.stack(_cell_average(*velocities), axis=-1))
+        slip = slip_speed(np.stack(Grid.cell_average(u0, v0), axis=-1),
+                          np.stack(Grid.cell_average(*velocities), axis=-1))
         kd = drag_function(c_old, 1.0 - c_old, slip, diameter, self.gamma0, mu0)
         self._advance(c_old, fluid_velocities, drag_work([kd], [slip]), dt)
 
@@ -103,10 +104,10 @@ class KEpsilon:
         """
         c_old = cs_old.sum(0)
         u0, v0 = fluid_velocities
-        fluid = np.stack(_cell_average(u0, v0), axis=-1)
+        fluid = np.stack(Grid.cell_average(u0, v0), axis=-1)
         ks, slips = [], []
         for c_b, u_b, v_b, d_b in zip(cs_old, velocities[0], velocities[1], diameters):
-            slip = slip_speed(fluid, np.stack(_cell_average(u_b, v_b), axis=-1))
+            slip = slip_speed(fluid, np.stack(Grid.cell_average(u_b, v_b), axis=-1))
             ks.append(drag_function(c_b, 1.0 - c_old, slip, d_b, self.gamma0, mu0))
             slips.append(slip)
         self._advance(c_old, fluid_velocities, drag_work(ks, slips), dt)
@@ -118,7 +119,7 @@ class KEpsilon:
         rho0 = (1.0 - c_old) * self.gamma0
         u0, v0 = fluid_velocities
         mu_t = self.eddy_viscosity(c_old)
-        production = shear_production(mu_t, _cell_gradient(gr, u0, v0))
+        production = shear_production(mu_t, gr.cell_gradient(u0, v0))
         src_k = k_source(rho0, self.k, self.epsilon, production, work)
         src_e = epsilon_source(rho0, self.k, self.epsilon, production, work, cst)
         fu = self.gamma0 * (1.0 - gr.to_u(c_old)) * u0[1:-1, :] * gr.dy  # kg/s per m depth
@@ -171,23 +172,3 @@ class KEpsilon:
 
             x = spla.spsolve(A.tocsc(), b)
         return np.maximum(x, 0.0).reshape(nx, ny)
-
-
-def _cell_average(u, v):
-    """Face velocities (walls included) averaged to the cell centres."""
-    return 0.5 * (u[1:, :] + u[:-1, :]), 0.5 * (v[:, 1:] + v[:, :-1])
-
-
-def _cell_gradient(gr, u, v) -> np.ndarray:
-    """Velocity gradient ∂u_i/∂x_j at the cell centres, shape (nx, ny, 2, 2) (1/s).
-
-    The normal derivatives from the cell's two faces; the tangential ones from the cell-centred
-    velocities (central inside, one-sided at the walls), as the collisional stress does.
-    """
-    uc, vc = _cell_average(u, v)
-    grad = np.zeros((gr.nx, gr.ny, 2, 2))
-    grad[..., 0, 0] = (u[1:, :] - u[:-1, :]) / gr.dx
-    grad[..., 1, 1] = (v[:, 1:] - v[:, :-1]) / gr.dy
-    grad[..., 0, 1] = np.gradient(uc, gr.dy, axis=1)
-    grad[..., 1, 0] = np.gradient(vc, gr.dx, axis=0)
-    return grad
