@@ -247,7 +247,11 @@ def build_gmsh_model(spec: ChannelSpec, name: str = "channel") -> None:
 
     # Counter-clockwise from the foot of the left wall, so that the surfaces have outward
     # normals along +z and the bed comes first (the .geo file uses the same numbering).
-    if not spec.sloped:
+    embedded: list[int] = []
+    if not spec.sloped and _conforming_column(spec):
+        surfaces, bottom, right, top_lines, left, embedded = _flat_with_column(spec)
+        slope_bed = []
+    elif not spec.sloped:
         p = [
             geo.addPoint(0.0, 0.0, 0.0),
             geo.addPoint(length, 0.0, 0.0),
@@ -317,11 +321,58 @@ def build_gmsh_model(spec: ChannelSpec, name: str = "channel") -> None:
             geo.addPhysicalGroup(1, lines, TAGS[key], name=key)
     geo.addPhysicalGroup(2, surfaces, CELL_TAG, name="channel")
     geo.synchronize()
+    if embedded:
+        gmsh.model.mesh.embed(1, embedded, 2, surfaces[0])
 
     if not structured:
         _size_field(spec, bed=slope_bed + bottom)
         gmsh.option.setNumber("Mesh.Algorithm", 6)  # frontal-Delaunay
     gmsh.model.mesh.generate(2)
+
+
+def _conforming_column(spec: ChannelSpec) -> bool:
+    """Whether the mesh follows the column's outline: flat, unstructured, column inside.
+
+    The outline of ``[0, column_x0] × [0, column_h0]`` is then a chain of mesh edges (the
+    FEM's DG0 column has no cut cells, so a packed layer's surface is flat).
+    """
+    return (spec.kind == "unstructured" and not spec.sloped and spec.column_x0 > 0.0
+            and 0.0 < spec.column_h0 < spec.top)
+
+
+def _flat_with_column(spec: ChannelSpec):
+    """The flat channel's entities with the column outline embedded (:func:`_conforming_column`).
+
+    The walls it meets are split at its corners; returns (surfaces, bottom, right, top,
+    left, embedded curves). ``meshes/channel.geo`` builds the same entities in this order.
+    """
+    import gmsh
+
+    geo = gmsh.model.geo
+    length, top, x0, h0 = spec.length, spec.top, spec.column_x0, spec.column_h0
+    p = [
+        geo.addPoint(0.0, 0.0, 0.0),
+        geo.addPoint(length, 0.0, 0.0),
+        geo.addPoint(length, top, 0.0),
+        geo.addPoint(0.0, top, 0.0),
+    ]
+    if x0 < length:  # the column's top and its free face
+        foot, corner, head = (geo.addPoint(x0, 0.0, 0.0), geo.addPoint(x0, h0, 0.0),
+                              geo.addPoint(0.0, h0, 0.0))
+        bottom = [geo.addLine(p[0], foot), geo.addLine(foot, p[1])]
+        right = [geo.addLine(p[1], p[2])]
+        top_lines = [geo.addLine(p[2], p[3])]
+        left = [geo.addLine(p[3], head), geo.addLine(head, p[0])]
+        embedded = [geo.addLine(head, corner), geo.addLine(corner, foot)]
+    else:  # a layer over the whole bed: its top, wall to wall
+        corner, head = geo.addPoint(length, h0, 0.0), geo.addPoint(0.0, h0, 0.0)
+        bottom = [geo.addLine(p[0], p[1])]
+        right = [geo.addLine(p[1], corner), geo.addLine(corner, p[2])]
+        top_lines = [geo.addLine(p[2], p[3])]
+        left = [geo.addLine(p[3], head), geo.addLine(head, p[0])]
+        embedded = [geo.addLine(head, corner)]
+    loop = geo.addCurveLoop(bottom + right + top_lines + left)
+    return [geo.addPlaneSurface([loop])], bottom, right, top_lines, left, embedded
 
 
 def _size_field(spec: ChannelSpec, bed: list[int]) -> None:

@@ -35,7 +35,48 @@ top = rise + H;
 sl = slope_length;
 ny = Max(1, Floor(top / h + 0.5));
 
-If (!sloped)
+// The flat unstructured channel follows the outline of the column [0, column_x0] x
+// [0, column_h0] (embedded lines, the walls split at its corners), so no cell is cut by it.
+conform = (kind == 2 && !sloped && column_x0 > 0 && column_h0 > 0 && column_h0 < top);
+
+If (conform)
+  Point(1) = {0, 0, 0};
+  Point(2) = {L, 0, 0};
+  Point(3) = {L, top, 0};
+  Point(4) = {0, top, 0};
+  If (column_x0 < L)
+    Point(5) = {column_x0, 0, 0};
+    Point(6) = {column_x0, column_h0, 0};
+    Point(7) = {0, column_h0, 0};
+    Line(1) = {1, 5};  // bottom
+    Line(2) = {5, 2};  // bottom
+    Line(3) = {2, 3};  // right
+    Line(4) = {3, 4};  // top
+    Line(5) = {4, 7};  // left
+    Line(6) = {7, 1};  // left
+    Line(7) = {7, 6};  // the column's top (embedded)
+    Line(8) = {6, 5};  // its free face (embedded)
+    bottom[] = {1, 2}; right[] = {3}; top_lines[] = {4}; left[] = {5, 6};
+    embedded[] = {7, 8};
+  Else
+    Point(5) = {L, column_h0, 0};
+    Point(6) = {0, column_h0, 0};
+    Line(1) = {1, 2};  // bottom
+    Line(2) = {2, 5};  // right
+    Line(3) = {5, 3};  // right
+    Line(4) = {3, 4};  // top
+    Line(5) = {4, 6};  // left
+    Line(6) = {6, 1};  // left
+    Line(7) = {6, 5};  // the layer's top (embedded)
+    bottom[] = {1}; right[] = {2, 3}; top_lines[] = {4}; left[] = {5, 6};
+    embedded[] = {7};
+  EndIf
+  Curve Loop(1) = {1, 2, 3, 4, 5, 6};
+  Plane Surface(1) = {1};
+  slope_bed[] = {};
+  surfaces[] = {1};
+  bed[] = {bottom[]};
+ElseIf (!sloped)
   Point(1) = {0, 0, 0};
   Point(2) = {L, 0, 0};
   Point(3) = {L, top, 0};
@@ -105,6 +146,9 @@ If (sloped)
   Physical Curve("slope_bed", 5) = {slope_bed[]};
 EndIf
 Physical Surface("channel", 1) = {surfaces[]};
+If (conform)
+  Curve{embedded[]} In Surface{1};
+EndIf
 
 If (kind == 2)
   // Size h/refine within h of the bed, growing linearly to h at 4 h; the column box

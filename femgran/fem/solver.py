@@ -194,17 +194,7 @@ def check_supported(scene: Scene) -> None:
             " the fem backend: --set physics.coulomb=tensor --set"
             " numerics.fem.friction=regularised (or physics.rheology=coulomb)"
         )
-    if scene.geometry.mesh != "quad":
-        errors.append(
-            f"geometry.mesh: the fem backend's RTCF1/DQ0 scheme runs on the structured"
-            f" quadrilateral channel only, got {scene.geometry.mesh!r}; use --set"
-            " geometry.mesh=quad"
-        )
-    if scene.geometry.slope > 0:
-        errors.append(
-            "geometry.slope: the fem backend's lumped RTCF1 scheme needs rectangular cells (the"
-            " flat channel) for now; use geometry.gravity_angle for a tilted bed"
-        )
+    errors += _mesh_errors(scene)
     num = scene.numerics.fem
     if num.element != "rt0-dg0":
         errors.append(
@@ -240,6 +230,45 @@ def check_supported(scene: Scene) -> None:
             )
     if errors:
         raise SceneError(errors, scene.name)
+
+
+def _mesh_errors(scene: Scene) -> list[str]:
+    """What the fem backend does not model on its meshes (module docs: the triangle path)."""
+    g, errors = scene.geometry, []
+    if g.mesh == "tri":
+        errors.append(
+            "geometry.mesh: the fem backend's two-point facet mass needs distinct circumcentres"
+            " on the two sides of every facet; the structured 'tri' mesh splits squares into"
+            " two triangles that share one (d_e = 0 on the diagonals); use --set"
+            " geometry.mesh=unstructured (or quad on the flat channel)"
+        )
+    if g.mesh == "quad" and g.slope > 0:
+        errors.append(
+            "geometry.slope: the fem backend's lumped RTCF1 scheme needs rectangular cells, and"
+            " the sloped channel's quadrilaterals over the reach are trapezoids; use --set"
+            " geometry.mesh=unstructured for a sloped channel"
+        )
+    if g.mesh != "unstructured":
+        return errors
+    what = "the fem backend on triangles (geometry.mesh = 'unstructured')"
+    if scene.physics.fluid in MOVING_FLUIDS:
+        errors.append(f"physics.fluid: {scene.physics.fluid!r} does not run in {what}; use"
+                      " physics.fluid=none or buoyancy, or geometry.mesh=quad")
+    if scene.physics.collisions:
+        errors.append(f"physics.collisions: the collisional stress does not run in {what}; use"
+                      " --set physics.collisions=false")
+    if len(effective_species(scene)) > 1:
+        errors.append(f"species: several species do not run in {what}; use one species, or"
+                      " geometry.mesh=quad")
+    if scene.physics.friction and not viscous_rheology(scene):
+        errors.append(
+            f"numerics.fem.friction: the friction projection acts on the links of the"
+            f" structured grid, not in {what}; use --set physics.coulomb=tensor --set"
+            " numerics.fem.friction=regularised (or physics.friction=false)")
+    if g.rotation != 0:
+        errors.append(f"geometry.rotation: {what} runs unrotated only; use"
+                      " geometry.rotation=0")
+    return errors
 
 
 def _species_errors(scene: Scene, species) -> list[str]:
@@ -329,10 +358,12 @@ class FEMSolver:
         meshdata = channel_mesh(self.spec, comm, scene.geometry.rotation)
         self.mesh = meshdata.mesh
         msh = self.mesh
-        self.V = fem.functionspace(msh, ("RTCF", 1))
+        #: triangles (RT1, the two-point facet mass) instead of rectangles (RTCF1, lumped)
+        self.simplex = msh.topology.cell_type == dolfinx.mesh.CellType.triangle
+        self.V = fem.functionspace(msh, ("RT" if self.simplex else "RTCF", 1))
         self.Q = fem.functionspace(msh, ("DQ", 0))
         W = fem.functionspace(msh, ("DQ", 0, (2,)))
-        P1 = fem.functionspace(msh, ("Q", 1, (2,)))
+        P1 = fem.functionspace(msh, ("P" if self.simplex else "Q", 1, (2,)))
         self._nv = self.V.dofmap.index_map.size_local
         self._nq = self.Q.dofmap.index_map.size_local
         self._build_state(W, P1)
@@ -430,6 +461,8 @@ class FEMSolver:
 
             self.collisions = CollisionalStress(self)
             self.f_momentum = fem.form(self.collisions.transport(uu, v))
+        elif self.simplex:
+            self.f_momentum = fem.form(terms.momentum_transport_simplex(uu, v, self.G, n, m))
         else:
             self.f_momentum = fem.form(terms.momentum_transport(
                 uu, v, self.g_centre, self.g_vertex, self.x_centre, n, m))
@@ -458,10 +491,13 @@ class FEMSolver:
         self.inner[wall_dofs] = 0.0
         self.length = 1.0 / self._assemble(self.f_inv_length)  # |e| (m)
         self._sides_cells = tuple(self._facet_cells(f) for f in (self.f_cell_from, self.f_cell_to))
-        M = dolfinx.fem.petsc.assemble_matrix(self.f_mass_geometric)
-        M.assemble()
-        self.mass_geometric = self._owned_to_local(M.getDiagonal(), V)  # ΔV_e/|e|^2
-        M.destroy()
+        if self.simplex:
+            self.mass_geometric = self._two_point_mass()  # d_e/|e|
+        else:
+            M = dolfinx.fem.petsc.assemble_matrix(self.f_mass_geometric)
+            M.assemble()
+            self.mass_geometric = self._owned_to_local(M.getDiagonal(), V)  # ΔV_e/|e|^2
+            M.destroy()
         self.vol.x.array[:] = self._assemble(self.f_volume)
         self.scale.x.array[:] = self.dt / self.vol.x.array
         lumped = dolfinx.fem.assemble_vector(self.f_lumped_p1)
@@ -481,6 +517,61 @@ class FEMSolver:
         k = int(np.argmin(key))
         best = self.comm.allreduce((float(key[k]), self.comm.rank), op=MPI.MINLOC)
         self._corner = (best[1], k)
+
+    def _two_point_mass(self) -> np.ndarray:
+        """Geometric two-point facet mass d_e/|e| on triangles (local array; 1 on walls).
+
+        d_e = (x_to − x_from)·n_e, the distance between the circumcentres of the two cells
+        beside e along its normal (the covolume / C-grid mass M_e = |e| (ρ_from h_from +
+        ρ_to h_to) in dof units, module docs), split at the facet into the two half
+        distances h_from, h_to from each circumcentre to the facet (``_half_mass``, /|e|), so
+        that each half carries its own cell's density: a packed cell under an empty one then
+        holds its exact hydrostatic pressure γ c* |g| h at its circumcentre. A half is
+        clipped to [0.05, 0.95] d_e (an obtuse angle opposite the facet puts the
+        circumcentre beyond it). On a Delaunay mesh the segment joining the circumcentres is
+        normal to the facet and d_e > 0; a facet with d_e <= 1e-3 |e| (coinciding
+        circumcentres, e.g. the diagonal of a split square, or a non-Delaunay pair) is
+        refused.
+        """
+        msh, Q, nv = self.mesh, self.Q, self._nv
+        x = msh.geometry.x[:, :2]
+        cells = x[msh.geometry.dofmaps[0]]
+        a, b, c = cells[:, 0], cells[:, 1], cells[:, 2]
+        d = 2.0 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1])
+                   + c[:, 0] * (a[:, 1] - b[:, 1]))
+        aa, bb, cc = (np.einsum("ij,ij->i", z, z) for z in (a, b, c))
+        centre = np.column_stack([
+            (aa * (b[:, 1] - c[:, 1]) + bb * (c[:, 1] - a[:, 1]) + cc * (a[:, 1] - b[:, 1])) / d,
+            (aa * (c[:, 0] - b[:, 0]) + bb * (a[:, 0] - c[:, 0]) + cc * (b[:, 0] - a[:, 0])) / d,
+        ])
+        by_dof = np.empty_like(centre)
+        by_dof[Q.dofmap.list[:, 0]] = centre
+        # unit normal of every facet in its dof direction (from → to): RT dofs of e_x, e_y
+        normal = np.column_stack([self._flux_of((1.0, 0.0), snap=False),
+                                  self._flux_of((0.0, 1.0), snap=False)])[:nv]
+        normal /= self.length[:nv, None]
+        frm, to = self._sides_cells
+        dist = np.einsum("ij,ij->i", by_dof[to] - by_dof[frm], normal)
+        mid = self._flux_of_field(lambda x: x[:2])[:nv] / self.length[:nv]  # x_mid·n_e
+        half = np.clip(mid - np.einsum("ij,ij->i", by_dof[frm], normal), 0.05 * dist,
+                       0.95 * dist)
+        self.cell_points = by_dof[: self._nq]  # circumcentres of the owned cells (m)
+        inner = self.inner[:nv] > 0
+        bad = inner & (dist <= 1.0e-3 * self.length[:nv])
+        nbad = self.comm.allreduce(int(np.count_nonzero(bad)), op=MPI.SUM)
+        if nbad:
+            raise SceneError([
+                f"geometry.mesh: {nbad} inner facets of the {self.scene.geometry.mesh!r} mesh"
+                " have (nearly) coinciding or crossed circumcentres on their two sides, so the"
+                " fem backend's two-point facet mass is not positive there (not Delaunay);"
+                " use geometry.mesh=unstructured"], self.scene.name)
+        halves = []
+        for part in (half, dist - half):
+            self._work_v.x.array[:nv] = np.where(inner, part, 0.5) / self.length[:nv]
+            self._work_v.x.scatter_forward()
+            halves.append(self._work_v.x.array.copy())
+        self._half_mass = tuple(halves)
+        return np.where(self.inner > 0, halves[0] + halves[1], 1.0)
 
     def _build_solvers(self) -> None:
         self.A = dolfinx.fem.petsc.create_matrix(self.f_momentum)
@@ -529,12 +620,71 @@ class FEMSolver:
         self._u_fric = fem.Function(self.V)
 
     def _build_overburden(self) -> None:
+        if self.simplex:
+            self._build_cell_heights()
+            return
         counts = structured_counts(self.spec)
         dy = self.spec.height / counts["ny"]
         row = np.clip((self._xc[:, 1] / dy).astype(np.int64), 0, counts["ny"] - 1)
         self._overburden = Overburden(self.bins.index, row, (counts["nx"], counts["ny"]), dy,
                                       self.comm)
         self._dy = dy
+        self._half_dy = 0.5 * dy  # centre to base of a cell (m)
+        self._weight_g = -self.weight_gy  # |g| of the weight along the rows (m/s²)
+
+    def _build_cell_heights(self) -> None:
+        """On triangles: each cell's depth below its centre and the fill of the cells above.
+
+        Without rows or columns the structured helpers are replaced by cell-local ones, along
+        the weight's direction ĝ = g/|g| (lab frame): the half height ``_half_dy`` of a cell,
+        max over its vertices of ĝ·(x_v − x_K) (centroid to lowest vertex; Δy/2 on a
+        rectangle), and the fraction "above" a cell, the mean c of the neighbours across its
+        facets that face up (n·ĝ < 0), weighted by |e| (n·(−ĝ)), 0 across the top wall
+        (:meth:`_cells_above`).
+        """
+        msh = self.mesh
+        g = self.lab((self.weight_gx, self.weight_gy))
+        self._weight_g = float(np.hypot(*g))
+        down = g / self._weight_g
+        x = msh.geometry.x[:, :2]
+        nq = self._nq
+        cells = x[msh.geometry.dofmaps[0]]
+        order = self.Q.dofmap.list[:, 0]
+        depth = np.empty(len(order))
+        centre = cells.mean(axis=1)
+        depth[order] = np.max(np.einsum("ijk,k->ij", cells - centre[:, None, :], down), axis=1)
+        self._half_dy = depth[:nq]
+        n = ufl.FacetNormal(msh)
+        q = ufl.TestFunction(self.Q)
+        up = ufl.as_vector([float(-down[0]), float(-down[1])])
+        wp = ufl.max_value(ufl.dot(n("+"), up), 0.0)
+        wm = ufl.max_value(ufl.dot(n("-"), up), 0.0)
+        m = self.m
+        self.f_above = fem.form((wp * self.c("-") * q("+") + wm * self.c("+") * q("-")) * m.dS)
+        self._up_length = self._assemble(fem.form(
+            (wp * q("+") + wm * q("-")) * m.dS + ufl.max_value(ufl.dot(n, up), 0.0) * q * m.ds
+        ))[:nq]
+
+    def _bed_load(self, c: np.ndarray) -> np.ndarray:
+        """The weight above the owned bed vertices on triangles, as a normal stress (Pa).
+
+        The grains' weight per unit horizontal length in the vertex's column bin
+        (:class:`~femgran.fem.mesh.ColumnBins`, width ≈ h: Σ γ c |g| |K| / Δx of the cells whose
+        centroid is in it) times the bed's cos²θ at the vertex (n_y², the normal component
+        per unit bed length): ρ g H cos²θ under a layer of vertical thickness H. It replaces
+        the structured overburden rows; it is smoothed over a bin (a block's end, a steep
+        front) and quasi-static. The viscous step loads the bed by the larger of it and
+        p + the half cell's weight.
+        """
+        weight = self.bins.integrate(self.gamma * c * self._weight_g
+                                     * self.vol.x.array[: self._nq]) / self.bins.dx
+        vx = channel_coordinates(self.viscous.vertex_x, self.frame)[:, 0]
+        index = np.clip((vx / self.bins.dx).astype(np.int64), 0, self.bins.n - 1)
+        return weight[index] * self.viscous.bed_cos2
+
+    def _cells_above(self) -> np.ndarray:
+        """Mean c across the upward-facing facets of every owned cell (triangles)."""
+        return self._assemble(self.f_above)[: self._nq] / self._up_length
 
     def _friction_pressure(self, p_owned: np.ndarray) -> np.ndarray:
         """Pressure that loads friction (Pa, owned cells): p, or the overburden where larger.
@@ -545,6 +695,10 @@ class FEMSolver:
         """
         c = self.c.x.array[: self._nq]
         rho_g = self.gamma * c * (-self.weight_gy)
+        if self.viscous is not None and self.simplex:
+            return rheology_pressure(p_owned, self._cells_above(),
+                                     self.gamma * c * self._weight_g, 2.0 * self._half_dy,
+                                     self.c_star)
         if self.viscous is not None:
             return rheology_pressure(p_owned, cell_above(self._overburden, c), rho_g,
                                      self._dy, self.c_star)
@@ -561,7 +715,13 @@ class FEMSolver:
         xy = channel_coordinates(x.T, self.frame)
         return xy[:, 0], xy[:, 1]
 
-    def _flux_of(self, vector) -> np.ndarray:
+    def _flux_of_field(self, field) -> np.ndarray:
+        """∫_e v·n ds of the field ``v = field(x)`` (RT interpolation) on every local facet."""
+        g = fem.Function(self.V)
+        g.interpolate(field)
+        return g.x.array * self.inner
+
+    def _flux_of(self, vector, snap: bool = True) -> np.ndarray:
         """∫_e v·n ds of a constant lab vector v on every local facet (|v| m), 0 on walls.
 
         Where v is parallel to the facet the flux is round-off of the coordinates (gmsh's
@@ -572,6 +732,8 @@ class FEMSolver:
         vx, vy = (float(v) for v in vector)
         g.interpolate(lambda x: np.vstack([np.full_like(x[0], vx), np.full_like(x[0], vy)]))
         flux = g.x.array * self.inner
+        if not snap:
+            return flux
         small = np.abs(flux) < ROUND_OFF_FLUX * math.hypot(vx, vy) * self.length
         return np.where(small, 0.0, flux)
 
@@ -673,13 +835,19 @@ class FEMSolver:
         """Run-contract metadata of the discretisation."""
         nv = self.V.dofmap.index_map.size_global
         nq = self.Q.dofmap.index_map.size_global
-        counts = structured_counts(self.spec)
+        if self.simplex:
+            element, grid = "rt0-dg0 (RT1 velocity on triangles, DG0 c and p)", None
+        else:
+            counts = structured_counts(self.spec)
+            element = "rt0-dg0 (RTCF1 velocity, DQ0 c and p)"
+            grid = [counts["nx"], counts["ny"]]
         out = {
             "cells": nq,
             "dofs": nv + 2 * nq,
-            "element": "rt0-dg0 (RTCF1 velocity, DQ0 c and p)",
+            "element": element,
+            "mesh": self.scene.geometry.mesh,
             "h": self.spec.h,
-            "grid": [counts["nx"], counts["ny"]],
+            "grid": grid,
             "ranks": self.comm.size,
             "friction": ("projection" if self.friction is not None
                          else "regularised" if self.viscous is not None else "none"),
@@ -790,8 +958,8 @@ class FEMSolver:
         lam = self._lam
         friction, viscous = self.friction, self.viscous
         if friction is not None or viscous is not None:
-            half_weight = (0.5 * self.gamma * self.c.x.array[: self._nq] * (-self.weight_gy)
-                           * self._dy)
+            half_weight = (self.gamma * self.c.x.array[: self._nq] * self._weight_g
+                           * self._half_dy)
             p_load = self._friction_pressure(pk)
         if friction is not None:
             friction.set_masses((self.inner / mass)[: self._nv])
@@ -865,6 +1033,11 @@ class FEMSolver:
     # -- sub-steps --------------------------------------------------------------------------------
     def _face_mass(self, sides) -> np.ndarray:
         """Lumped facet mass M_e = max(mean γc, floor) ΔV_e/|e|² (dof units); 1 on walls."""
+        if self.simplex:  # each half of the two-point mass with its own cell's density
+            a, b = self._half_mass
+            mass = self.gamma * (sides[0] * a + sides[1] * b)
+            mass = np.maximum(mass, MASS_FLOOR * self.gamma * self.c_star * self.mass_geometric)
+            return np.where(self.inner > 0, mass, 1.0)
         rho = 0.5 * self.gamma * (sides[0] + sides[1])
         rho = np.maximum(rho, MASS_FLOOR * self.gamma * self.c_star)
         return np.where(self.inner > 0, rho * self.mass_geometric, 1.0)
@@ -873,6 +1046,8 @@ class FEMSolver:
         """Facet mass fluxes G = γ c_up U of the old state, at cell centres and at vertices."""
         U = self.u.x.array
         self.G.x.array[:] = self.gamma * self._upwind(sides, U) * U
+        if self.simplex:  # the simplex transport reads G itself
+            return
         self.g_centre.interpolate(self.G)
         self.g_vertex.x.array[:] = self._assemble(self.f_g_vertex) / self._lumped_p1
 
@@ -933,8 +1108,12 @@ class FEMSolver:
             # stress) as the projection's: by p, a launched block decelerates at 3.85 m/s²
             # instead of g tan φ = 4.78 (its dilating ends carry no p)
             c = self.c.x.array[: self._nq]
-            p_wall = np.maximum(pk, self._overburden(self.gamma * c * (-self.weight_gy)))
-            self.viscous.update(self._u_fric, p_load, c, half_weight, m_dt, p_wall)
+            p_bed = None
+            if self.simplex:  # no columns: the load of η, and the weight above at the bed
+                p_wall, p_bed = p_load, self._bed_load(c)
+            else:
+                p_wall = np.maximum(pk, self._overburden(self.gamma * c * (-self.weight_gy)))
+            self.viscous.update(self._u_fric, p_load, c, half_weight, m_dt, p_wall, p_bed)
         sol, reason = self.viscous.solve(m_dt * (U0 + gp)[:nv])
         if reason < 0:
             raise SolverDiverged(f"viscous step: KSP diverged (reason {reason})",

@@ -20,7 +20,11 @@ Three facts about RTCF1 on a mesh of rectangles make this the staggered grid of 
   (:func:`momentum_transport`).
 
 On other cells (parallelograms, trapezoids) the same forms are consistent approximations; the
-solver accepts only the flat rectangular channel for now.
+solver does not use them there. On triangles (RT1, :mod:`femgran.fem.solver`'s simplex path)
+the facet-value probe, the packing operator, the donor-cell forms and B are the same forms
+(RT1's normal component is ±1/|e| on its own facet and 0 on the others), the momentum
+transport is :func:`momentum_transport_simplex` and the mass the two-point facet mass of the
+solver (:meth:`femgran.fem.solver.FEMSolver._two_point_mass`).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ __all__ = [
     "donor_outflow",
     "facet_probe",
     "momentum_transport",
+    "momentum_transport_simplex",
     "outflow_rate",
     "packing_operator",
     "packing_rhs",
@@ -134,6 +139,31 @@ def momentum_transport(u, v, g_centre, g_vertex, x_centre, n, m: Measures):
     facet = (ufl.max_value(-gn, 0.0) * jump_t * ufl.dot(v("+"), t)
              - ufl.max_value(gn, 0.0) * jump_t * ufl.dot(v("-"), t))
     return cell * m.dx_midpoints + facet * m.dS_vertex
+
+
+def momentum_transport_simplex(u, v, g, n, m: Measures):
+    r"""Upwind momentum transport of an RT1 velocity on triangles: the advective DG form.
+
+    Σ_K ∫_K ((G·∇)u)·v dx + Σ_F ∫_F |G·n| (u_in − u_up)·v_in ds, with u_in the trace on the
+    side the mass flux G enters and u_up the upstream trace (the upwind discontinuous-Galerkin
+    form of the advective operator (G·∇)u, applied to the broken RT1 field; only the
+    tangential component jumps). It vanishes on a uniform velocity, as the Patankar rows
+    a_P u_P − Σ a_nb u_nb of :func:`momentum_transport` do, so a uniform fall is exact; with
+    M/Δt on the diagonal it is the implicit upwind step of the staggered control volumes, but
+    not an M-matrix.
+
+    Args:
+        u: RT trial function.
+        v: RT test function.
+        g: the facet mass fluxes γ c_up U as an RT function (kg/m^2/s as a field).
+        n: facet normal.
+        m: the measures.
+    """
+    cell = ufl.dot(ufl.dot(ufl.grad(u), g), v)
+    gn = ufl.dot(g("+"), n("+"))  # toward side −
+    facet = (ufl.max_value(gn, 0.0) * ufl.dot(u("-") - u("+"), v("-"))
+             + ufl.max_value(-gn, 0.0) * ufl.dot(u("+") - u("-"), v("+")))
+    return cell * m.dx + facet * m.dS
 
 
 def side_weights(c, u_dir, n, c_star: float, packed: float):

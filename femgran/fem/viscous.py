@@ -108,6 +108,7 @@ unrotated answer by construction and cannot show the dependence.
 from __future__ import annotations
 
 import dolfinx.fem.petsc
+import dolfinx.mesh
 import numpy as np
 import ufl
 from dolfinx import fem
@@ -232,9 +233,11 @@ class ViscousStep:
         self.comm = mesh.comm
         n = ufl.FacetNormal(mesh)
         u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-        T1 = fem.functionspace(mesh, ("Q", 1, (2, 2)))
+        self.simplex = mesh.topology.cell_type == dolfinx.mesh.CellType.triangle
+        lagrange = "P" if self.simplex else "Q"
+        T1 = fem.functionspace(mesh, (lagrange, 1, (2, 2)))
         T0 = fem.functionspace(mesh, ("DQ", 0, (2, 2)))
-        P = fem.functionspace(mesh, ("Q", 1))
+        P = fem.functionspace(mesh, (lagrange, 1))
         Q = fem.functionspace(mesh, ("DQ", 0))
         self.T1, self.T0, self.P, self.Q = T1, T0, P, Q
         psi = ufl.TestFunction(T1)
@@ -264,9 +267,17 @@ class ViscousStep:
         self.on_wall = self._wall_len[: self._np] > 0
         tdim = mesh.topology.dim
         mesh.topology.create_connectivity(tdim - 1, tdim)
-        bed = fem.locate_dofs_topological(P, tdim - 1, facet_tags.find(TAGS["bottom"]))
+        bed_facets = np.concatenate([facet_tags.find(TAGS["bottom"]),
+                                     facet_tags.find(TAGS["slope_bed"])])
+        bed = fem.locate_dofs_topological(P, tdim - 1, bed_facets)
         self.bed = np.zeros(self._np, dtype=bool)
         self.bed[bed[bed < self._np]] = True
+        # the bed's cos²θ = n_y² at its vertices (the normal stress of a weight per unit
+        # horizontal length, p_bed of update); the mean over the walls through the vertex
+        self.bed_cos2 = np.where(self.bed, _assemble_local(fem.form(
+            n[1] ** 2 * phi * m.ds_vertex))[: self._np] / np.where(
+                self.on_wall, self._wall_len[: self._np], 1.0), 0.0)
+        self.vertex_x = P.tabulate_dof_coordinates()[: self._np, :2]
         # coefficients of the cell and wall terms: the cells' component weights W (Pa s)
         self.weight_c = fem.Function(T0)
         self.beta = fem.Function(P)
@@ -302,7 +313,10 @@ class ViscousStep:
         set_options(prefix, opts, ksp.setFromOptions)
         self.ksp = ksp
         self.last = {}  # diagnostics of the last update (η ranges)
-        self._build_material_sides()
+        if self.simplex:
+            self._build_material_simplex(n)
+        else:
+            self._build_material_sides()
 
     def _build_material_sides(self) -> None:
         """For every owned inner facet: its two cells and the opposite facet in each."""
@@ -329,6 +343,34 @@ class ViscousStep:
         self._c_local = fem.Function(self.Q)
         self.u_material = fem.Function(V)
 
+    def _build_material_simplex(self, n) -> None:
+        """On triangles: the blended facet velocity of :meth:`material_velocity` as a form.
+
+        A triangle has no opposite facet; the grains' velocity extrapolated across a facet is
+        the fuller cell's mean velocity (the RT1 field at its centroid, a DQ0 vector), so the
+        facet's normal flux becomes |e| (w u·n + (1 − w) ū_full·n) with w = c_min/c_max: the
+        entry of ∫_e X (v·n⁺) ds is ±X, times |e| the RT dof of the constant normal value X.
+        """
+        V, mesh = self.V, self.V.mesh
+        self._c_local = fem.Function(self.Q)
+        self.u_material = fem.Function(V)
+        self._u_in = fem.Function(V)
+        self._u_mean = fem.Function(fem.functionspace(mesh, ("DQ", 0, (2,))))
+        c, u, ub = self._c_local, self._u_in, self._u_mean
+        v = ufl.TestFunction(V)
+        hi = ufl.max_value(c("+"), c("-"))
+        w = ufl.conditional(ufl.gt(hi, 0.0), ufl.min_value(c("+"), c("-")) / hi, 1.0)
+        full = ufl.conditional(ufl.ge(c("+"), c("-")), ub("+"), ub("-"))
+        value = w * ufl.dot(u("+"), n("+")) + (1.0 - w) * ufl.dot(full, n("+"))
+        self._f_material = fem.form(value * ufl.dot(v("+"), n("+")) * self.m.dS)
+        length = fem.Function(V)
+        ones = fem.Function(V)
+        ones.x.array[:] = 1.0
+        length.x.array[:] = 1.0 / _assemble_local(fem.form(
+            ufl.dot(v("+"), n("+")) * ufl.dot(ones("+"), n("+")) * self.m.dS
+            + ufl.dot(v, n) * ufl.dot(ones, n) * self.m.ds))
+        self._length = length.x.array.copy()
+
     def material_velocity(self, U: fem.Function, c_cell: np.ndarray) -> fem.Function:
         """The velocity of the grains for the strain rate of η (module docs).
 
@@ -343,6 +385,13 @@ class ViscousStep:
         cf = self._c_local
         cf.x.array[: self._nq] = c_cell
         cf.x.scatter_forward()
+        if self.simplex:
+            self._u_in.x.array[:] = U.x.array
+            self._u_mean.interpolate(self._u_in)
+            out = self.u_material
+            # walls: zero normal flux, the interior-facet form leaves them 0
+            out.x.array[:] = _assemble_local(self._f_material) * self._length
+            return out
         c = cf.x.array
         c0, c1 = c[self._side_cell[0]], c[self._side_cell[1]]
         hi = np.maximum(c0, c1)
@@ -412,7 +461,7 @@ class ViscousStep:
 
     def update(self, U: fem.Function, p_cell: np.ndarray, c_cell: np.ndarray,
                half_cell_weight: np.ndarray, mass_dt: np.ndarray,
-               p_wall: np.ndarray | None = None) -> None:
+               p_wall: np.ndarray | None = None, p_bed: np.ndarray | None = None) -> None:
         """Assemble M/Δt + K(η) + W(β) for η, β of the velocity ``U`` (the last iterate).
 
         Args:
@@ -423,6 +472,8 @@ class ViscousStep:
             mass_dt: M/Δt of the owned RT dofs, 0 on walls.
             p_wall: pressure of the owned cells that loads the Coulomb walls (Pa); the
                 friction pressure ``p_cell`` if None.
+            p_bed: a lower bound of the bed's load at the owned vertices (Pa), or None: the
+                triangles' weight above (:meth:`femgran.fem.solver.FEMSolver._bed_load`).
         """
         prm = self.prm
         d_cell, d_vert = self.strains(self.material_velocity(U, c_cell))
@@ -440,6 +491,8 @@ class ViscousStep:
                        / np.where(self.on_wall, wall_len, 1.0), 0.0)
         p_w = p_v if p_wall is None else self.vertex_mean(p_wall)
         p_w = p_w + np.where(self.bed, self.vertex_mean(half_cell_weight), 0.0)
+        if p_bed is not None:
+            p_w = np.where(self.bed, np.maximum(p_w, p_bed), p_w)
         delta_w = prm["delta"] * prm["h"]
         beta = np.where(self.on_wall, prm["mu_wall"] * p_w / np.sqrt(u_t**2 + delta_w**2), 0.0)
         self.beta.x.array[: self._np] = beta
