@@ -93,6 +93,9 @@ class ChannelSpec:
             and in the column region is ``h / refine``. Ignored by structured kinds.
         column_x0: Column length (m): the refined region is x in ``[0, column_x0]``.
         column_h0: Column height above the bed (m), for the refined region.
+        column_start: x of the column's upstream end (m); the column ``[column_start,
+            column_x0]`` × ``[b(x), b(x) + column_h0]`` (b the bed) is followed by the edges
+            of an unstructured mesh (:func:`_conforming_column`).
     """
 
     length: float
@@ -104,6 +107,7 @@ class ChannelSpec:
     refine: float = 1.0
     column_x0: float = 0.0
     column_h0: float = 0.0
+    column_start: float = 0.0
 
     @property
     def sloped(self) -> bool:
@@ -142,6 +146,7 @@ class ChannelSpec:
             "refine",
             "column_x0",
             "column_h0",
+            "column_start",
         ):
             value = getattr(self, field)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -175,6 +180,8 @@ class ChannelSpec:
             fail("column_x0", "must be >= 0 m and <= length", self.column_x0)
         if not 0.0 <= self.column_h0 <= self.height:
             fail("column_h0", "must be >= 0 m and <= height", self.column_h0)
+        if not 0.0 <= self.column_start <= self.column_x0:
+            fail("column_start", "must be >= 0 m and <= column_x0", self.column_start)
 
 
 def _cells_along(extent: float, h: float) -> int:
@@ -248,9 +255,8 @@ def build_gmsh_model(spec: ChannelSpec, name: str = "channel") -> None:
     # Counter-clockwise from the foot of the left wall, so that the surfaces have outward
     # normals along +z and the bed comes first (the .geo file uses the same numbering).
     embedded: list[int] = []
-    if not spec.sloped and _conforming_column(spec):
-        surfaces, bottom, right, top_lines, left, embedded = _flat_with_column(spec)
-        slope_bed = []
+    if _conforming_column(spec):
+        surfaces, slope_bed, bottom, right, top_lines, left, embedded = _with_column(spec)
     elif not spec.sloped:
         p = [
             geo.addPoint(0.0, 0.0, 0.0),
@@ -331,48 +337,81 @@ def build_gmsh_model(spec: ChannelSpec, name: str = "channel") -> None:
 
 
 def _conforming_column(spec: ChannelSpec) -> bool:
-    """Whether the mesh follows the column's outline: flat, unstructured, column inside.
+    """Whether an unstructured mesh follows the column's outline (embedded edges).
 
-    The outline of ``[0, column_x0] × [0, column_h0]`` is then a chain of mesh edges (the
-    FEM's DG0 column has no cut cells, so a packed layer's surface is flat).
+    The column ``[column_start, column_x0]`` × ``[b(x), b(x) + column_h0]`` (b the bed; on the
+    sloped channel only a column on the reach, ``column_x0 < slope_length``) is then a union
+    of cells: the FEM's DG0 column has no cut cells, so a packed layer's surface is flat.
     """
-    return (spec.kind == "unstructured" and not spec.sloped and spec.column_x0 > 0.0
-            and 0.0 < spec.column_h0 < spec.top)
+    if spec.kind != "unstructured" or spec.column_x0 <= spec.column_start:
+        return False
+    if not 0.0 < spec.column_h0 < spec.height:
+        return False
+    return not spec.sloped or spec.column_x0 < spec.slope_length
 
 
-def _flat_with_column(spec: ChannelSpec):
-    """The flat channel's entities with the column outline embedded (:func:`_conforming_column`).
+def _with_column(spec: ChannelSpec):
+    """The channel's entities with the column outline embedded (:func:`_conforming_column`).
 
-    The walls it meets are split at its corners; returns (surfaces, bottom, right, top,
-    left, embedded curves). ``meshes/channel.geo`` builds the same entities in this order.
+    The boundary is built counter-clockwise from the left wall's foot, split at the column's
+    corners that lie on it; then the column's inner corners and its upstream face, top and
+    downstream face. ``meshes/channel.geo`` builds the same entities in the same order.
+    Returns (surfaces, slope_bed, bottom, right, top, left, embedded curves).
     """
     import gmsh
 
     geo = gmsh.model.geo
-    length, top, x0, h0 = spec.length, spec.top, spec.column_x0, spec.column_h0
-    p = [
-        geo.addPoint(0.0, 0.0, 0.0),
-        geo.addPoint(length, 0.0, 0.0),
-        geo.addPoint(length, top, 0.0),
-        geo.addPoint(0.0, top, 0.0),
-    ]
-    if x0 < length:  # the column's top and its free face
-        foot, corner, head = (geo.addPoint(x0, 0.0, 0.0), geo.addPoint(x0, h0, 0.0),
-                              geo.addPoint(0.0, h0, 0.0))
-        bottom = [geo.addLine(p[0], foot), geo.addLine(foot, p[1])]
-        right = [geo.addLine(p[1], p[2])]
-        top_lines = [geo.addLine(p[2], p[3])]
-        left = [geo.addLine(p[3], head), geo.addLine(head, p[0])]
-        embedded = [geo.addLine(head, corner), geo.addLine(corner, foot)]
-    else:  # a layer over the whole bed: its top, wall to wall
-        corner, head = geo.addPoint(length, h0, 0.0), geo.addPoint(0.0, h0, 0.0)
-        bottom = [geo.addLine(p[0], p[1])]
-        right = [geo.addLine(p[1], corner), geo.addLine(corner, p[2])]
-        top_lines = [geo.addLine(p[2], p[3])]
-        left = [geo.addLine(p[3], head), geo.addLine(head, p[0])]
-        embedded = [geo.addLine(head, corner)]
-    loop = geo.addCurveLoop(bottom + right + top_lines + left)
-    return [geo.addPlaneSurface([loop])], bottom, right, top_lines, left, embedded
+    length, top, rise, sl = spec.length, spec.top, spec.rise, spec.slope_length
+    xs, xe, h0 = spec.column_start, spec.column_x0, spec.column_h0
+    end = sl if spec.sloped else length  # the end of the bed the column stands on
+
+    def bed(x: float) -> float:
+        return rise * (1.0 - x / sl) if spec.sloped else 0.0
+
+    first = "slope_bed" if spec.sloped else "bottom"
+    ring: list[tuple[float, float, str]] = [(0.0, rise, first)]  # point, group of next line
+    corners = {}
+    if xs > 0.0:
+        corners["A"] = len(ring)
+        ring.append((xs, bed(xs), first))
+    if xe < end:
+        corners["B"] = len(ring)
+        ring.append((xe, bed(xe), first))
+    if spec.sloped:
+        ring.append((sl, 0.0, "bottom"))
+    ring.append((length, 0.0, "right"))
+    if xe >= end:
+        corners["D"] = len(ring)
+        ring.append((length, h0, "right"))
+    ring.append((length, top, "top"))
+    if spec.sloped:
+        ring.append((sl, top, "top"))
+    ring.append((0.0, top, "left"))
+    if xs == 0.0:
+        corners["C"] = len(ring)
+        ring.append((0.0, rise + h0, "left"))
+    tags = [geo.addPoint(x, y, 0.0) for x, y, _ in ring]
+    point = {key: tags[k] for key, k in corners.items()}
+    if xs > 0.0:
+        point["C"] = geo.addPoint(xs, bed(xs) + h0, 0.0)
+    if xe < end:
+        point["D"] = geo.addPoint(xe, bed(xe) + h0, 0.0)
+    groups: dict[str, list[int]] = {k: [] for k in ("slope_bed", "bottom", "right", "top",
+                                                     "left")}
+    lines = []
+    for k, (_, _, group) in enumerate(ring):
+        line = geo.addLine(tags[k], tags[(k + 1) % len(ring)])
+        lines.append(line)
+        groups[group].append(line)
+    embedded = []
+    if xs > 0.0:
+        embedded.append(geo.addLine(point["A"], point["C"]))  # upstream face
+    embedded.append(geo.addLine(point["C"], point["D"]))  # top
+    if xe < end:
+        embedded.append(geo.addLine(point["D"], point["B"]))  # downstream face
+    surfaces = [geo.addPlaneSurface([geo.addCurveLoop(lines)])]
+    return (surfaces, groups["slope_bed"], groups["bottom"], groups["right"], groups["top"],
+            groups["left"], embedded)
 
 
 def _size_field(spec: ChannelSpec, bed: list[int]) -> None:
@@ -717,6 +756,9 @@ def channel_spec(scene: Any, h: float | None = None) -> ChannelSpec:
         refine=g.refine,
         column_x0=min(scene.initial.x_start + scene.x0, g.length),
         column_h0=min(scene.h0, g.height),
+        # a lifted cloud (y_start > 0) is not followed: column_start = column_x0 switches it off
+        column_start=min(scene.initial.x_start if scene.initial.y_start == 0
+                         else scene.initial.x_start + scene.x0, g.length),
     )
     spec.validate()
     return spec

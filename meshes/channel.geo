@@ -15,6 +15,7 @@
 //   refine        -    "unstructured": cell size h/refine near the bed and in the column box
 //   column_x0     m    column length (refined box x in [0, column_x0])
 //   column_h0     m    column height (refined box y in [0, rise + column_h0])
+//   column_start  m    x of the column's upstream end (the outline "unstructured" follows)
 // The parameters are not validated here: femgran.meshing.ChannelSpec.validate is the rule.
 //
 // Tags: curves bottom = 1, right = 2, top = 3, left = 4, slope_bed = 5; surface channel = 1.
@@ -28,6 +29,7 @@ If (!Exists(slope_length)) slope_length = 0; EndIf
 If (!Exists(refine)) refine = 1; EndIf
 If (!Exists(column_x0)) column_x0 = 0; EndIf
 If (!Exists(column_h0)) column_h0 = 0; EndIf
+If (!Exists(column_start)) column_start = 0; EndIf
 
 sloped = (slope > 0);
 rise = sloped ? slope_length * Tan(slope * Pi / 180) : 0;
@@ -35,47 +37,72 @@ top = rise + H;
 sl = slope_length;
 ny = Max(1, Floor(top / h + 0.5));
 
-// The flat unstructured channel follows the outline of the column [0, column_x0] x
-// [0, column_h0] (embedded lines, the walls split at its corners), so no cell is cut by it.
-conform = (kind == 2 && !sloped && column_x0 > 0 && column_h0 > 0 && column_h0 < top);
+// An unstructured channel follows the outline of the column [column_start, column_x0] x
+// [b(x), b(x) + column_h0] (b the bed; on the sloped channel a column on the reach only):
+// the boundary is split at the column's corners on it, the column's other edges are embedded.
+conform = (kind == 2 && column_x0 > column_start && column_h0 > 0 && column_h0 < H &&
+           (!sloped || column_x0 < sl));
 
 If (conform)
-  Point(1) = {0, 0, 0};
-  Point(2) = {L, 0, 0};
-  Point(3) = {L, top, 0};
-  Point(4) = {0, top, 0};
-  If (column_x0 < L)
-    Point(5) = {column_x0, 0, 0};
-    Point(6) = {column_x0, column_h0, 0};
-    Point(7) = {0, column_h0, 0};
-    Line(1) = {1, 5};  // bottom
-    Line(2) = {5, 2};  // bottom
-    Line(3) = {2, 3};  // right
-    Line(4) = {3, 4};  // top
-    Line(5) = {4, 7};  // left
-    Line(6) = {7, 1};  // left
-    Line(7) = {7, 6};  // the column's top (embedded)
-    Line(8) = {6, 5};  // its free face (embedded)
-    bottom[] = {1, 2}; right[] = {3}; top_lines[] = {4}; left[] = {5, 6};
-    embedded[] = {7, 8};
-  Else
-    Point(5) = {L, column_h0, 0};
-    Point(6) = {0, column_h0, 0};
-    Line(1) = {1, 2};  // bottom
-    Line(2) = {2, 5};  // right
-    Line(3) = {5, 3};  // right
-    Line(4) = {3, 4};  // top
-    Line(5) = {4, 6};  // left
-    Line(6) = {6, 1};  // left
-    Line(7) = {6, 5};  // the layer's top (embedded)
-    bottom[] = {1}; right[] = {2, 3}; top_lines[] = {4}; left[] = {5, 6};
-    embedded[] = {7};
+  xs = column_start; xe = column_x0; h0 = column_h0;
+  bed_end = sloped ? sl : L;
+  bs = sloped ? rise * (1 - xs / Max(sl, 1e-300)) : 0;
+  be = sloped ? rise * (1 - xe / Max(sl, 1e-300)) : 0;
+  g0 = sloped ? 5 : 1;  // group of the lines from the left wall's foot: slope_bed or bottom
+  // the boundary counter-clockwise from the left wall's foot; grp: group of the next line
+  // (1 bottom, 2 right, 3 top, 4 left, 5 slope_bed)
+  ring[] = {}; grp[] = {};
+  pt = newp; Point(pt) = {0, rise, 0}; ring[] += pt; grp[] += g0;
+  If (xs > 0)
+    pt = newp; Point(pt) = {xs, bs, 0}; ring[] += pt; grp[] += g0; cA = pt;
   EndIf
-  Curve Loop(1) = {1, 2, 3, 4, 5, 6};
+  If (xe < bed_end)
+    pt = newp; Point(pt) = {xe, be, 0}; ring[] += pt; grp[] += g0; cB = pt;
+  EndIf
+  If (sloped)
+    pt = newp; Point(pt) = {sl, 0, 0}; ring[] += pt; grp[] += 1;
+  EndIf
+  pt = newp; Point(pt) = {L, 0, 0}; ring[] += pt; grp[] += 2;
+  If (xe >= bed_end)
+    pt = newp; Point(pt) = {L, h0, 0}; ring[] += pt; grp[] += 2; cD = pt;
+  EndIf
+  pt = newp; Point(pt) = {L, top, 0}; ring[] += pt; grp[] += 3;
+  If (sloped)
+    pt = newp; Point(pt) = {sl, top, 0}; ring[] += pt; grp[] += 3;
+  EndIf
+  pt = newp; Point(pt) = {0, top, 0}; ring[] += pt; grp[] += 4;
+  If (xs == 0)
+    pt = newp; Point(pt) = {0, rise + h0, 0}; ring[] += pt; grp[] += 4; cC = pt;
+  EndIf
+  If (xs > 0)
+    cC = newp; Point(cC) = {xs, bs + h0, 0};
+  EndIf
+  If (xe < bed_end)
+    cD = newp; Point(cD) = {xe, be + h0, 0};
+  EndIf
+  bottom[] = {}; right[] = {}; top_lines[] = {}; left[] = {}; slope_bed[] = {}; loop[] = {};
+  nring = #ring[];
+  For k In {0 : nring - 1}
+    ln = newl; Line(ln) = {ring[k], ring[(k + 1) % nring]};
+    loop[] += ln;
+    If (grp[k] == 1) bottom[] += ln; EndIf
+    If (grp[k] == 2) right[] += ln; EndIf
+    If (grp[k] == 3) top_lines[] += ln; EndIf
+    If (grp[k] == 4) left[] += ln; EndIf
+    If (grp[k] == 5) slope_bed[] += ln; EndIf
+  EndFor
+  embedded[] = {};
+  If (xs > 0)
+    ln = newl; Line(ln) = {cA, cC}; embedded[] += ln;  // upstream face
+  EndIf
+  ln = newl; Line(ln) = {cC, cD}; embedded[] += ln;  // top
+  If (xe < bed_end)
+    ln = newl; Line(ln) = {cD, cB}; embedded[] += ln;  // downstream face
+  EndIf
+  Curve Loop(1) = {loop[]};
   Plane Surface(1) = {1};
-  slope_bed[] = {};
   surfaces[] = {1};
-  bed[] = {bottom[]};
+  bed[] = {slope_bed[], bottom[]};
 ElseIf (!sloped)
   Point(1) = {0, 0, 0};
   Point(2) = {L, 0, 0};

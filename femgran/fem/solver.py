@@ -53,6 +53,40 @@ with the lab coordinates; the structured helpers (column bins, overburden rows, 
 initial column, diagnostics) use the channel's own coordinates Rᵀx of the cell centres, so the
 diagnostics compare with the unrotated run. The VTX output is in the lab frame.
 
+**Triangles** (``geometry.mesh = "unstructured"``, flat or sloped; dry, one species, no
+collisions, the tensor form's viscous step or no friction): u in RT1, c and p in DG0, the same
+forms for B, the donor weights, the packing LCP and the donor-cell transport (RT1's normal
+component is ±1/|e| on its own facet and 0 on the others, as RTCF1's). What changes:
+
+- **the facet mass** is the two-point (covolume, C-grid) mass M_e = (γ c_from h_from +
+  γ c_to h_to)/|e| in dof units, h the distance from each cell's circumcentre to the facet
+  (:meth:`FEMSolver._two_point_mass`): diagonal, so D = Δt/M and B D Bᵀ stay local. On a
+  Delaunay mesh the circumcentres' segment is normal to the facet, so the RT interpolant of
+  gravity, |e| g·n_e, is the discrete gradient of γ c* g·x at the circumcentres: a packed
+  pile holds p = γ c* |g| (H − y_circumcentre) exactly, a uniform fall is exact, and each half
+  carrying its own cell's density makes the packed cell under an empty one exact too.
+  Measured on the 0.3 × 0.1 m frictionless layer (2 cm, 1 cm in the layer, 0.5 s,
+  tests/fem/test_fem_triangles.py): p to 8e-13, speed 1.5e-13 m/s. **Not adopted**: the mean
+  density of the two cells times d_e (the quadrilaterals' rule) leaves the surface cells
+  0.5 ρ g (h_to − h_from) off hydrostatic, and the LCP's projection then drives a circulation
+  that grows every step: speed 6e-5 m/s after one step, 1.4e-2 m/s at 0.5 s; cell centroids
+  instead of circumcentres are not normal to the facets (the same spurious currents); the
+  structured ``"tri"`` mesh has d_e = 0 on the diagonals (the two triangles of a square share
+  their circumcentre) and is refused; the consistent RT mass (option (b) of the issue) was
+  not tried. A mesh whose column outline cuts cells leaves a jagged surface that a
+  frictionless layer cannot hold (0.48 m/s at 0.5 s): the unstructured flat mesh follows the
+  column outline (:func:`femgran.meshing._conforming_column`);
+- **the momentum transport** is the upwind DG form of the advective operator
+  (:func:`~femgran.fem.terms.momentum_transport_simplex`), not an M-matrix but zero on a
+  uniform velocity;
+- **the structured helpers**: a cell's own height below its centre along g and the fill of
+  the cells across its upward facets replace the rows (:meth:`FEMSolver._build_cell_heights`),
+  the bed's Coulomb term is loaded by the weight above from the column bins
+  (:meth:`FEMSolver._bed_load`), the material velocity extrapolates the fuller cell's mean
+  velocity (:meth:`femgran.fem.viscous.ViscousStep._build_material_simplex`). Loading the
+  bed by p alone (the LCP pressure, isotropic), a block on a 20° reach with a 10° bed
+  accelerated at 2.2 m/s² instead of g (sin θ − cos θ tan φ_w) = 1.73.
+
 Solvers never print or open files: :meth:`FEMSolver.step` returns a
 :class:`~femgran.fv.solver.StepInfo` and raises :class:`~femgran.fv.solver.SolverDiverged`.
 """
@@ -209,7 +243,8 @@ def check_supported(scene: Scene) -> None:
         )
     # the thesis's component form runs as the projection along the mesh links or, regularised,
     # as the lab-frame viscous step (femgran.fem.viscous); the tensor form only regularised
-    if sp is not None and any(wall_friction(scene)) and not viscous_rheology(scene):
+    if (sp is not None and any(wall_friction(scene)) and not viscous_rheology(scene)
+            and scene.geometry.mesh != "unstructured"):  # triangles: _mesh_errors
         if scene.physics.coulomb != "thesis":
             errors.append(
                 f"physics.coulomb: the fem backend's friction projection is the thesis's"
@@ -529,9 +564,12 @@ class FEMSolver:
         holds its exact hydrostatic pressure γ c* |g| h at its circumcentre. A half is
         clipped to [0.05, 0.95] d_e (an obtuse angle opposite the facet puts the
         circumcentre beyond it). On a Delaunay mesh the segment joining the circumcentres is
-        normal to the facet and d_e > 0; a facet with d_e <= 1e-3 |e| (coinciding
-        circumcentres, e.g. the diagonal of a split square, or a non-Delaunay pair) is
-        refused.
+        normal to the facet and d_e > 0. An edge of the embedded column outline need not be
+        Delaunay (a constrained edge: d_e <= 0 possible); there d_e is floored at 0.1 of the
+        normal distance of the two centroids (``two_point_floored`` in :meth:`describe`; 1
+        of 6884 facets of ``sloped-set1`` at h = 2 cm, 2 of the 1 cm dam break), which
+        breaks the exact hydrostatics on that facet only. The structured ``"tri"`` mesh, with
+        d_e = 0 on every diagonal, is refused before (:func:`check_supported`).
         """
         msh, Q, nv = self.mesh, self.Q, self._nv
         x = msh.geometry.x[:, :2]
@@ -552,19 +590,18 @@ class FEMSolver:
         normal /= self.length[:nv, None]
         frm, to = self._sides_cells
         dist = np.einsum("ij,ij->i", by_dof[to] - by_dof[frm], normal)
+        self.cell_points = by_dof[: self._nq]  # circumcentres of the owned cells (m)
+        inner = self.inner[:nv] > 0
+        centroid = np.empty_like(centre)
+        centroid[Q.dofmap.list[:, 0]] = cells.mean(axis=1)
+        floor = 0.1 * np.einsum("ij,ij->i", centroid[to] - centroid[frm], normal)
+        floored = inner & (dist < floor)
+        self.two_point_floored = self.comm.allreduce(int(np.count_nonzero(floored)),
+                                                     op=MPI.SUM)
+        dist = np.where(floored, floor, dist)
         mid = self._flux_of_field(lambda x: x[:2])[:nv] / self.length[:nv]  # x_mid·n_e
         half = np.clip(mid - np.einsum("ij,ij->i", by_dof[frm], normal), 0.05 * dist,
                        0.95 * dist)
-        self.cell_points = by_dof[: self._nq]  # circumcentres of the owned cells (m)
-        inner = self.inner[:nv] > 0
-        bad = inner & (dist <= 1.0e-3 * self.length[:nv])
-        nbad = self.comm.allreduce(int(np.count_nonzero(bad)), op=MPI.SUM)
-        if nbad:
-            raise SceneError([
-                f"geometry.mesh: {nbad} inner facets of the {self.scene.geometry.mesh!r} mesh"
-                " have (nearly) coinciding or crossed circumcentres on their two sides, so the"
-                " fem backend's two-point facet mass is not positive there (not Delaunay);"
-                " use geometry.mesh=unstructured"], self.scene.name)
         halves = []
         for part in (half, dist - half):
             self._work_v.x.array[:nv] = np.where(inner, part, 0.5) / self.length[:nv]
@@ -680,7 +717,7 @@ class FEMSolver:
                                      * self.vol.x.array[: self._nq]) / self.bins.dx
         vx = channel_coordinates(self.viscous.vertex_x, self.frame)[:, 0]
         index = np.clip((vx / self.bins.dx).astype(np.int64), 0, self.bins.n - 1)
-        return weight[index] * self.viscous.bed_cos2
+        return weight[index]
 
     def _cells_above(self) -> np.ndarray:
         """Mean c across the upward-facing facets of every owned cell (triangles)."""
@@ -846,6 +883,7 @@ class FEMSolver:
             "dofs": nv + 2 * nq,
             "element": element,
             "mesh": self.scene.geometry.mesh,
+            "two_point_floored": getattr(self, "two_point_floored", None),
             "h": self.spec.h,
             "grid": grid,
             "ranks": self.comm.size,

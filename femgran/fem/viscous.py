@@ -472,8 +472,9 @@ class ViscousStep:
             mass_dt: M/Δt of the owned RT dofs, 0 on walls.
             p_wall: pressure of the owned cells that loads the Coulomb walls (Pa); the
                 friction pressure ``p_cell`` if None.
-            p_bed: a lower bound of the bed's load at the owned vertices (Pa), or None: the
-                triangles' weight above (:meth:`femgran.fem.solver.FEMSolver._bed_load`).
+            p_bed: the weight above the owned bed vertices (Pa), or None (the quadrilaterals'
+                overburden is in ``p_wall``): the bed is then loaded by cos²θ max(p_w, p_bed)
+                (:meth:`femgran.fem.solver.FEMSolver._bed_load`).
         """
         prm = self.prm
         d_cell, d_vert = self.strains(self.material_velocity(U, c_cell))
@@ -491,8 +492,8 @@ class ViscousStep:
                        / np.where(self.on_wall, wall_len, 1.0), 0.0)
         p_w = p_v if p_wall is None else self.vertex_mean(p_wall)
         p_w = p_w + np.where(self.bed, self.vertex_mean(half_cell_weight), 0.0)
-        if p_bed is not None:
-            p_w = np.where(self.bed, np.maximum(p_w, p_bed), p_w)
+        if p_bed is not None:  # the larger vertical load, as a normal stress
+            p_w = np.where(self.bed, self.bed_cos2 * np.maximum(p_w, p_bed), p_w)
         delta_w = prm["delta"] * prm["h"]
         beta = np.where(self.on_wall, prm["mu_wall"] * p_w / np.sqrt(u_t**2 + delta_w**2), 0.0)
         self.beta.x.array[: self._np] = beta

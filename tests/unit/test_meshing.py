@@ -48,6 +48,13 @@ SLOPED = {
 }
 ALL = {**{(k, 0.0): s for k, s in FLAT.items()}, **SLOPED}
 IDS = [f"{kind}-{slope:g}deg" for kind, slope in ALL]
+# unstructured meshes that follow a column's outline (meshing._conforming_column): a layer
+# wall to wall, and a block in the middle of a 20° reach
+CONFORMING = {
+    "layer": ChannelSpec(L, H, DX, "unstructured", column_x0=L, column_h0=0.04),
+    "block-20deg": ChannelSpec(L, H, DX, "unstructured", slope=20.0, slope_length=0.2,
+                               refine=2.0, column_start=0.05, column_x0=0.15, column_h0=0.03),
+}
 
 _cache: dict[ChannelSpec, dolfinx.io.gmsh.MeshData] = {}
 
@@ -457,7 +464,8 @@ def _fingerprint() -> tuple[np.ndarray, dict]:
     return nodes[np.lexsort((nodes[:, 1], nodes[:, 0]))], groups
 
 
-@pytest.mark.parametrize("spec", ALL.values(), ids=IDS)
+@pytest.mark.parametrize("spec", list(ALL.values()) + list(CONFORMING.values()),
+                         ids=IDS + list(CONFORMING))
 def test_geo_file_matches_the_python_builder(spec):
     with meshing.gmsh_session():
         meshing.build_gmsh_model(spec)
@@ -473,6 +481,7 @@ def test_geo_file_matches_the_python_builder(spec):
             "refine": spec.refine,
             "column_x0": spec.column_x0,
             "column_h0": spec.column_h0,
+            "column_start": spec.column_start,
         }.items():
             gmsh.parser.setNumber(name, [float(value)])
         gmsh.merge(str(GEO))  # merge, not open: open would clear the parser's numbers
@@ -481,3 +490,25 @@ def test_geo_file_matches_the_python_builder(spec):
     assert groups_geo == groups_py
     assert nodes_geo.shape == nodes_py.shape
     assert np.abs(nodes_geo - nodes_py).max() < 1e-12
+
+
+@pytest.mark.parametrize("spec", CONFORMING.values(), ids=list(CONFORMING))
+def test_unstructured_mesh_follows_the_column_outline(spec):
+    """Every cell is inside the column or outside it: none is cut by its outline."""
+    mesh = meshing.create_mesh(spec, MPI.COMM_SELF).mesh
+    x = mesh.geometry.x[mesh.geometry.dofmaps[0]][:, :, :2]  # (cells, 3, 2)
+
+    def depth_inside(p):  # > 0 strictly inside the column, < 0 outside (m)
+        px, py = p[..., 0], p[..., 1]
+        bed = (np.where(px < spec.slope_length, spec.rise * (1 - px / spec.slope_length), 0.0)
+               if spec.sloped else 0.0)
+        return np.minimum.reduce([px - spec.column_start, spec.column_x0 - px,
+                                  spec.column_h0 - (py - bed)])
+
+    inside = depth_inside(x.mean(axis=1)) > 0
+    assert np.all(depth_inside(x[inside]) > -1e-12)  # whole cells in the column ...
+    assert np.all(depth_inside(x[~inside]) < 1e-12)  # ... and out of it
+    e1, e2 = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    expected = (spec.column_x0 - spec.column_start) * spec.column_h0
+    assert area[inside].sum() == pytest.approx(expected, rel=1e-9)
