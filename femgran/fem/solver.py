@@ -393,8 +393,6 @@ class FEMSolver:
         meshdata = channel_mesh(self.spec, comm, scene.geometry.rotation)
         self.mesh = meshdata.mesh
         msh = self.mesh
-        #: triangles (RT1, the two-point facet mass) instead of rectangles (RTCF1, lumped)
-        self.simplex = msh.topology.cell_type == dolfinx.mesh.CellType.triangle
         self.V = fem.functionspace(msh, ("RT" if self.simplex else "RTCF", 1))
         self.Q = fem.functionspace(msh, ("DQ", 0))
         W = fem.functionspace(msh, ("DQ", 0, (2,)))
@@ -420,6 +418,11 @@ class FEMSolver:
 
             self.fluid = FluidPhase(self)
         self._reference_state()
+
+    @property
+    def simplex(self) -> bool:
+        """Triangles (RT1, the two-point facet mass) instead of rectangles (RTCF1, lumped)."""
+        return self.mesh.topology.cell_type == dolfinx.mesh.CellType.triangle
 
     def _reference_state(self) -> None:
         """Derived state of c, and the mass and energy references of the checks."""
