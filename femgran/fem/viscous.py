@@ -76,6 +76,13 @@ of L over the cell's vertices; the vertex viscosity uses L_v plus the vertex mea
 strains (one lumped projection of the full distributional strain). Pressure and fill fraction
 at a vertex are the means over its cells.
 
+**On triangles** (RT1, :mod:`femgran.fem.solver`'s triangle path) the same forms run with P1
+tensors at the vertices and DG0 in the cells; RT1 is u = a + b x in a cell, so its broken
+gradient is isotropic (b I) and all shear lives in the lifting of the tangential jumps.
+The material velocity extrapolates the fuller cell's mean velocity (a triangle has no opposite
+facet, :meth:`ViscousStep._build_material_simplex`), and the solver loads the bed's Coulomb
+term by cos²θ max(p_w, weight above) (``p_bed`` of :meth:`ViscousStep.update`).
+
 **Measured, not adopted.** The deviatoric operator ∫ 2η dev D(u):dev D(v) with
 |γ̇| = √(2 D′:D′) (removing the bulk viscosity of the compressible grains) made the a = 2
 column run out less (2.07 against 2.46 x0 at 2 cm, η loaded by p where packed and the
