@@ -70,7 +70,8 @@ component is ±1/|e| on its own facet and 0 on the others, as RTCF1's). What cha
   density of the two cells times d_e (the quadrilaterals' rule) leaves the surface cells
   0.5 ρ g (h_to − h_from) off hydrostatic, and the LCP's projection then drives a circulation
   that grows every step: speed 6e-5 m/s after one step, 1.4e-2 m/s at 0.5 s; cell centroids
-  instead of circumcentres are not normal to the facets (the same spurious currents); the
+  as the cell points (not run) are not normal to the facets, so gravity would not be a
+  discrete gradient there and the same kind of circulation would follow; the
   structured ``"tri"`` mesh has d_e = 0 on the diagonals (the two triangles of a square share
   their circumcentre) and is refused; the consistent RT mass (option (b) of the issue) was
   not tried. A mesh whose column outline cuts cells leaves a jagged surface that a
@@ -83,9 +84,15 @@ component is ±1/|e| on its own facet and 0 on the others, as RTCF1's). What cha
   the cells across its upward facets replace the rows (:meth:`FEMSolver._build_cell_heights`),
   the bed's Coulomb term is loaded by the weight above from the column bins
   (:meth:`FEMSolver._bed_load`), the material velocity extrapolates the fuller cell's mean
-  velocity (:meth:`femgran.fem.viscous.ViscousStep._build_material_simplex`). Loading the
-  bed by p alone (the LCP pressure, isotropic), a block on a 20° reach with a 10° bed
-  accelerated at 2.2 m/s² instead of g (sin θ − cos θ tan φ_w) = 1.73.
+  velocity (:meth:`femgran.fem.viscous.ViscousStep._build_material_simplex`). The bed load
+  is cos²θ max(p_w, weight above) (p_w the wall vertex's p + half cell weight): on the rigid
+  block of tests/fem/test_fem_triangles.py (26° bed) it slides at 0.750 and 2.636 m/s² on 30°
+  and 40° against g (sin θ − cos θ tan φ_w) = 0.761 and 2.640; max(p_w, weight above)
+  without cos²θ gave 0.713 and 2.376 (the isotropic p exceeds the normal stress of the weight
+  on a slope); cos²θ times the weight above alone 0.772 and 2.655, and the same rest on 20°
+  (kept: the max, which on a flat bed is the quadrilaterals' max(p, overburden)). On a jagged
+  block (the mesh not following it) loaded by p alone the whole mass accelerated at 2.2 m/s²
+  instead of 1.73 on 20° with a 10° bed (its ends collapsing too).
 
 Solvers never print or open files: :meth:`FEMSolver.step` returns a
 :class:`~femgran.fv.solver.StepInfo` and raises :class:`~femgran.fv.solver.SolverDiverged`.

@@ -256,7 +256,7 @@ def test_rung3_block_on_a_steeper_reach_slides_at_the_coulomb_rate(slope):
 
     Loading the bed by max(p, weight above) without cos²θ gave 0.713 and 2.376 (the isotropic
     p exceeds the normal stress of the weight on a slope), by the weight above cos²θ alone
-    0.772 and 2.655 (but the 20° block crept at 6e-3 m/s at 0.2 s).
+    0.772 and 2.655.
     """
     fitted, expected = _acceleration(slope, 26.0)
     assert fitted == pytest.approx(expected, rel=0.05)
@@ -359,3 +359,21 @@ def test_rung9_two_ranks_give_the_serial_answer_on_triangles(tmp_path):
                     assert b[key] == pytest.approx(a[key], rel=1e-8), (case, key, a["t"])
                 assert b["kinetic"] == pytest.approx(a["kinetic"], rel=1e-8, abs=1e-20)
     assert serial["dam"][-1]["front"] > 0.15  # the column has spread
+
+
+def test_sloped_set1_runs_in_the_fem_backend():
+    """The packaged scene (tensor form, 20° reach, unstructured) builds and its column slides.
+
+    The full run at h = 2 cm is in README.md (front stops at x = 0.560 m by 1 s).
+    """
+    s = scenes.get("sloped-set1", ["numerics.fem.h=0.04", "numerics.fem.dt=0.0025"])
+    sol = FEMSolver(s)
+    assert sol.simplex and sol.describe()["friction"] == "regularised"
+    c_min = min_c(sol)
+    for _ in range(40):  # 0.1 s
+        sol.step()
+        c_min = min(c_min, min_c(sol))
+    speed = sol.max_speed()
+    print(f"\nsloped-set1 at 4 cm: speed {speed:.3f} m/s at t = {sol.t:.2f} s")
+    assert 0.1 < speed < math.sqrt(2 * G * s.h0)  # the column fails and slides, not freely
+    bounds_and_mass(sol, c_min)
