@@ -53,6 +53,47 @@ with the lab coordinates; the structured helpers (column bins, overburden rows, 
 initial column, diagnostics) use the channel's own coordinates Rᵀx of the cell centres, so the
 diagnostics compare with the unrotated run. The VTX output is in the lab frame.
 
+**Triangles** (``geometry.mesh = "unstructured"``, flat or sloped; dry, one species, no
+collisions, the tensor form's viscous step or no friction): u in RT1, c and p in DG0, the same
+forms for B, the donor weights, the packing LCP and the donor-cell transport (RT1's normal
+component is ±1/|e| on its own facet and 0 on the others, as RTCF1's). What changes:
+
+- **the facet mass** is the two-point (covolume, C-grid) mass M_e = (γ c_from h_from +
+  γ c_to h_to)/|e| in dof units, h the distance from each cell's circumcentre to the facet
+  (:meth:`FEMSolver._two_point_mass`): diagonal, so D = Δt/M and B D Bᵀ stay local. On a
+  Delaunay mesh the circumcentres' segment is normal to the facet, so the RT interpolant of
+  gravity, |e| g·n_e, is the discrete gradient of γ c* g·x at the circumcentres: a packed
+  pile holds p = γ c* |g| (H − y_circumcentre) exactly, a uniform fall is exact, and each half
+  carrying its own cell's density makes the packed cell under an empty one exact too.
+  Measured on the 0.3 × 0.1 m frictionless layer (2 cm, 1 cm in the layer, 0.5 s,
+  tests/fem/test_fem_triangles.py): p to 8e-13, speed 1.5e-13 m/s. **Not adopted**: the mean
+  density of the two cells times d_e (the quadrilaterals' rule) leaves the surface cells
+  0.5 ρ g (h_to − h_from) off hydrostatic, and the LCP's projection then drives a circulation
+  that grows every step: speed 6e-5 m/s after one step, 1.4e-2 m/s at 0.5 s; cell centroids
+  as the cell points (not run) are not normal to the facets, so gravity would not be a
+  discrete gradient there and the same kind of circulation would follow; the
+  structured ``"tri"`` mesh has d_e = 0 on the diagonals (the two triangles of a square share
+  their circumcentre) and is refused; the consistent RT mass (option (b) of the issue) was
+  not tried. A mesh whose column outline cuts cells leaves a jagged surface that a
+  frictionless layer cannot hold (0.48 m/s at 0.5 s): the unstructured flat mesh follows the
+  column outline (:func:`femgran.meshing._conforming_column`);
+- **the momentum transport** is the upwind DG form of the advective operator
+  (:func:`~femgran.fem.terms.momentum_transport_simplex`), not an M-matrix but zero on a
+  uniform velocity;
+- **the structured helpers**: a cell's own height below its centre along g and the fill of
+  the cells across its upward facets replace the rows (:meth:`FEMSolver._build_cell_heights`),
+  the bed's Coulomb term is loaded by the weight above from the column bins
+  (:meth:`FEMSolver._bed_load`), the material velocity extrapolates the fuller cell's mean
+  velocity (:meth:`femgran.fem.viscous.ViscousStep._build_material_simplex`). The bed load
+  is cos²θ max(p_w, weight above) (p_w the wall vertex's p + half cell weight): on the rigid
+  block of tests/fem/test_fem_triangles.py (26° bed) it slides at 0.750 and 2.636 m/s² on 30°
+  and 40° against g (sin θ − cos θ tan φ_w) = 0.761 and 2.640; max(p_w, weight above)
+  without cos²θ gave 0.713 and 2.376 (the isotropic p exceeds the normal stress of the weight
+  on a slope); cos²θ times the weight above alone 0.772 and 2.655, and the same rest on 20°
+  (kept: the max, which on a flat bed is the quadrilaterals' max(p, overburden)). On a jagged
+  block (the mesh not following it) loaded by p alone the whole mass accelerated at 2.2 m/s²
+  instead of 1.73 on 20° with a 10° bed (its ends collapsing too).
+
 Solvers never print or open files: :meth:`FEMSolver.step` returns a
 :class:`~femgran.fv.solver.StepInfo` and raises :class:`~femgran.fv.solver.SolverDiverged`.
 """
@@ -194,17 +235,7 @@ def check_supported(scene: Scene) -> None:
             " the fem backend: --set physics.coulomb=tensor --set"
             " numerics.fem.friction=regularised (or physics.rheology=coulomb)"
         )
-    if scene.geometry.mesh != "quad":
-        errors.append(
-            f"geometry.mesh: the fem backend's RTCF1/DQ0 scheme runs on the structured"
-            f" quadrilateral channel only, got {scene.geometry.mesh!r}; use --set"
-            " geometry.mesh=quad"
-        )
-    if scene.geometry.slope > 0:
-        errors.append(
-            "geometry.slope: the fem backend's lumped RTCF1 scheme needs rectangular cells (the"
-            " flat channel) for now; use geometry.gravity_angle for a tilted bed"
-        )
+    errors += _mesh_errors(scene)
     num = scene.numerics.fem
     if num.element != "rt0-dg0":
         errors.append(
@@ -219,7 +250,8 @@ def check_supported(scene: Scene) -> None:
         )
     # the thesis's component form runs as the projection along the mesh links or, regularised,
     # as the lab-frame viscous step (femgran.fem.viscous); the tensor form only regularised
-    if sp is not None and any(wall_friction(scene)) and not viscous_rheology(scene):
+    if (sp is not None and any(wall_friction(scene)) and not viscous_rheology(scene)
+            and scene.geometry.mesh != "unstructured"):  # triangles: _mesh_errors
         if scene.physics.coulomb != "thesis":
             errors.append(
                 f"physics.coulomb: the fem backend's friction projection is the thesis's"
@@ -240,6 +272,45 @@ def check_supported(scene: Scene) -> None:
             )
     if errors:
         raise SceneError(errors, scene.name)
+
+
+def _mesh_errors(scene: Scene) -> list[str]:
+    """What the fem backend does not model on its meshes (module docs: the triangle path)."""
+    g, errors = scene.geometry, []
+    if g.mesh == "tri":
+        errors.append(
+            "geometry.mesh: the fem backend's two-point facet mass needs distinct circumcentres"
+            " on the two sides of every facet; the structured 'tri' mesh splits squares into"
+            " two triangles that share one (d_e = 0 on the diagonals); use --set"
+            " geometry.mesh=unstructured (or quad on the flat channel)"
+        )
+    if g.mesh == "quad" and g.slope > 0:
+        errors.append(
+            "geometry.slope: the fem backend's lumped RTCF1 scheme needs rectangular cells, and"
+            " the sloped channel's quadrilaterals over the reach are trapezoids; use --set"
+            " geometry.mesh=unstructured for a sloped channel"
+        )
+    if g.mesh != "unstructured":
+        return errors
+    what = "the fem backend on triangles (geometry.mesh = 'unstructured')"
+    if scene.physics.fluid in MOVING_FLUIDS:
+        errors.append(f"physics.fluid: {scene.physics.fluid!r} does not run in {what}; use"
+                      " physics.fluid=none or buoyancy, or geometry.mesh=quad")
+    if scene.physics.collisions:
+        errors.append(f"physics.collisions: the collisional stress does not run in {what}; use"
+                      " --set physics.collisions=false")
+    if len(effective_species(scene)) > 1:
+        errors.append(f"species: several species do not run in {what}; use one species, or"
+                      " geometry.mesh=quad")
+    if scene.physics.friction and not viscous_rheology(scene):
+        errors.append(
+            f"numerics.fem.friction: the friction projection acts on the links of the"
+            f" structured grid, not in {what}; use --set physics.coulomb=tensor --set"
+            " numerics.fem.friction=regularised (or physics.friction=false)")
+    if g.rotation != 0:
+        errors.append(f"geometry.rotation: {what} runs unrotated only; use"
+                      " geometry.rotation=0")
+    return errors
 
 
 def _species_errors(scene: Scene, species) -> list[str]:
@@ -329,10 +400,10 @@ class FEMSolver:
         meshdata = channel_mesh(self.spec, comm, scene.geometry.rotation)
         self.mesh = meshdata.mesh
         msh = self.mesh
-        self.V = fem.functionspace(msh, ("RTCF", 1))
+        self.V = fem.functionspace(msh, ("RT" if self.simplex else "RTCF", 1))
         self.Q = fem.functionspace(msh, ("DQ", 0))
         W = fem.functionspace(msh, ("DQ", 0, (2,)))
-        P1 = fem.functionspace(msh, ("Q", 1, (2,)))
+        P1 = fem.functionspace(msh, ("P" if self.simplex else "Q", 1, (2,)))
         self._nv = self.V.dofmap.index_map.size_local
         self._nq = self.Q.dofmap.index_map.size_local
         self._build_state(W, P1)
@@ -354,6 +425,11 @@ class FEMSolver:
 
             self.fluid = FluidPhase(self)
         self._reference_state()
+
+    @property
+    def simplex(self) -> bool:
+        """Triangles (RT1, the two-point facet mass) instead of rectangles (RTCF1, lumped)."""
+        return self.mesh.topology.cell_type == dolfinx.mesh.CellType.triangle
 
     def _reference_state(self) -> None:
         """Derived state of c, and the mass and energy references of the checks."""
@@ -430,6 +506,8 @@ class FEMSolver:
 
             self.collisions = CollisionalStress(self)
             self.f_momentum = fem.form(self.collisions.transport(uu, v))
+        elif self.simplex:
+            self.f_momentum = fem.form(terms.momentum_transport_simplex(uu, v, self.G, n, m))
         else:
             self.f_momentum = fem.form(terms.momentum_transport(
                 uu, v, self.g_centre, self.g_vertex, self.x_centre, n, m))
@@ -458,10 +536,13 @@ class FEMSolver:
         self.inner[wall_dofs] = 0.0
         self.length = 1.0 / self._assemble(self.f_inv_length)  # |e| (m)
         self._sides_cells = tuple(self._facet_cells(f) for f in (self.f_cell_from, self.f_cell_to))
-        M = dolfinx.fem.petsc.assemble_matrix(self.f_mass_geometric)
-        M.assemble()
-        self.mass_geometric = self._owned_to_local(M.getDiagonal(), V)  # ΔV_e/|e|^2
-        M.destroy()
+        if self.simplex:
+            self.mass_geometric = self._two_point_mass()  # d_e/|e|
+        else:
+            M = dolfinx.fem.petsc.assemble_matrix(self.f_mass_geometric)
+            M.assemble()
+            self.mass_geometric = self._owned_to_local(M.getDiagonal(), V)  # ΔV_e/|e|^2
+            M.destroy()
         self.vol.x.array[:] = self._assemble(self.f_volume)
         self.scale.x.array[:] = self.dt / self.vol.x.array
         lumped = dolfinx.fem.assemble_vector(self.f_lumped_p1)
@@ -481,6 +562,63 @@ class FEMSolver:
         k = int(np.argmin(key))
         best = self.comm.allreduce((float(key[k]), self.comm.rank), op=MPI.MINLOC)
         self._corner = (best[1], k)
+
+    def _two_point_mass(self) -> np.ndarray:
+        """Geometric two-point facet mass d_e/|e| on triangles (local array; 1 on walls).
+
+        d_e = (x_to − x_from)·n_e, the distance between the circumcentres of the two cells
+        beside e along its normal (the covolume / C-grid mass M_e = |e| (ρ_from h_from +
+        ρ_to h_to) in dof units, module docs), split at the facet into the two half
+        distances h_from, h_to from each circumcentre to the facet (``_half_mass``, /|e|), so
+        that each half carries its own cell's density: a packed cell under an empty one then
+        holds its exact hydrostatic pressure γ c* |g| h at its circumcentre. A half is
+        clipped to [0.05, 0.95] d_e (an obtuse angle opposite the facet puts the
+        circumcentre beyond it). On a Delaunay mesh the segment joining the circumcentres is
+        normal to the facet and d_e > 0. An edge of the embedded column outline need not be
+        Delaunay (a constrained edge: d_e <= 0 possible); there d_e is floored at 0.1 of the
+        normal distance of the two centroids (``two_point_floored`` in :meth:`describe`; 1
+        of 6884 facets of ``sloped-set1`` at h = 2 cm, 2 of the 1 cm dam break), which
+        breaks the exact hydrostatics on that facet only. The structured ``"tri"`` mesh, with
+        d_e = 0 on every diagonal, is refused before (:func:`check_supported`).
+        """
+        msh, Q, nv = self.mesh, self.Q, self._nv
+        x = msh.geometry.x[:, :2]
+        cells = x[msh.geometry.dofmaps[0]]
+        a, b, c = cells[:, 0], cells[:, 1], cells[:, 2]
+        d = 2.0 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1])
+                   + c[:, 0] * (a[:, 1] - b[:, 1]))
+        aa, bb, cc = (np.einsum("ij,ij->i", z, z) for z in (a, b, c))
+        centre = np.column_stack([
+            (aa * (b[:, 1] - c[:, 1]) + bb * (c[:, 1] - a[:, 1]) + cc * (a[:, 1] - b[:, 1])) / d,
+            (aa * (c[:, 0] - b[:, 0]) + bb * (a[:, 0] - c[:, 0]) + cc * (b[:, 0] - a[:, 0])) / d,
+        ])
+        by_dof = np.empty_like(centre)
+        by_dof[Q.dofmap.list[:, 0]] = centre
+        # unit normal of every facet in its dof direction (from → to): RT dofs of e_x, e_y
+        normal = np.column_stack([self._flux_of((1.0, 0.0), snap=False),
+                                  self._flux_of((0.0, 1.0), snap=False)])[:nv]
+        normal /= self.length[:nv, None]
+        frm, to = self._sides_cells
+        dist = np.einsum("ij,ij->i", by_dof[to] - by_dof[frm], normal)
+        self.cell_points = by_dof[: self._nq]  # circumcentres of the owned cells (m)
+        inner = self.inner[:nv] > 0
+        centroid = np.empty_like(centre)
+        centroid[Q.dofmap.list[:, 0]] = cells.mean(axis=1)
+        floor = 0.1 * np.einsum("ij,ij->i", centroid[to] - centroid[frm], normal)
+        floored = inner & (dist < floor)
+        self.two_point_floored = self.comm.allreduce(int(np.count_nonzero(floored)),
+                                                     op=MPI.SUM)
+        dist = np.where(floored, floor, dist)
+        mid = self._flux_of_field(lambda x: x[:2])[:nv] / self.length[:nv]  # x_mid·n_e
+        half = np.clip(mid - np.einsum("ij,ij->i", by_dof[frm], normal), 0.05 * dist,
+                       0.95 * dist)
+        halves = []
+        for part in (half, dist - half):
+            self._work_v.x.array[:nv] = np.where(inner, part, 0.5) / self.length[:nv]
+            self._work_v.x.scatter_forward()
+            halves.append(self._work_v.x.array.copy())
+        self._half_mass = tuple(halves)
+        return np.where(self.inner > 0, halves[0] + halves[1], 1.0)
 
     def _build_solvers(self) -> None:
         self.A = dolfinx.fem.petsc.create_matrix(self.f_momentum)
@@ -529,12 +667,71 @@ class FEMSolver:
         self._u_fric = fem.Function(self.V)
 
     def _build_overburden(self) -> None:
+        if self.simplex:
+            self._build_cell_heights()
+            return
         counts = structured_counts(self.spec)
         dy = self.spec.height / counts["ny"]
         row = np.clip((self._xc[:, 1] / dy).astype(np.int64), 0, counts["ny"] - 1)
         self._overburden = Overburden(self.bins.index, row, (counts["nx"], counts["ny"]), dy,
                                       self.comm)
         self._dy = dy
+        self._half_dy = 0.5 * dy  # centre to base of a cell (m)
+        self._weight_g = -self.weight_gy  # |g| of the weight along the rows (m/s²)
+
+    def _build_cell_heights(self) -> None:
+        """On triangles: each cell's depth below its centre and the fill of the cells above.
+
+        Without rows or columns the structured helpers are replaced by cell-local ones, along
+        the weight's direction ĝ = g/|g| (lab frame): the half height ``_half_dy`` of a cell,
+        max over its vertices of ĝ·(x_v − x_K) (centroid to lowest vertex; Δy/2 on a
+        rectangle), and the fraction "above" a cell, the mean c of the neighbours across its
+        facets that face up (n·ĝ < 0), weighted by |e| (n·(−ĝ)), 0 across the top wall
+        (:meth:`_cells_above`).
+        """
+        msh = self.mesh
+        g = self.lab((self.weight_gx, self.weight_gy))
+        self._weight_g = float(np.hypot(*g))
+        down = g / self._weight_g
+        x = msh.geometry.x[:, :2]
+        nq = self._nq
+        cells = x[msh.geometry.dofmaps[0]]
+        order = self.Q.dofmap.list[:, 0]
+        depth = np.empty(len(order))
+        centre = cells.mean(axis=1)
+        depth[order] = np.max(np.einsum("ijk,k->ij", cells - centre[:, None, :], down), axis=1)
+        self._half_dy = depth[:nq]
+        n = ufl.FacetNormal(msh)
+        q = ufl.TestFunction(self.Q)
+        up = ufl.as_vector([float(-down[0]), float(-down[1])])
+        wp = ufl.max_value(ufl.dot(n("+"), up), 0.0)
+        wm = ufl.max_value(ufl.dot(n("-"), up), 0.0)
+        m = self.m
+        self.f_above = fem.form((wp * self.c("-") * q("+") + wm * self.c("+") * q("-")) * m.dS)
+        self._up_length = self._assemble(fem.form(
+            (wp * q("+") + wm * q("-")) * m.dS + ufl.max_value(ufl.dot(n, up), 0.0) * q * m.ds
+        ))[:nq]
+
+    def _bed_load(self, c: np.ndarray) -> np.ndarray:
+        """The weight above the owned bed vertices on triangles, as a normal stress (Pa).
+
+        The grains' weight per unit horizontal length in the vertex's column bin
+        (:class:`~femgran.fem.mesh.ColumnBins`, width ≈ h: Σ γ c |g| |K| / Δx of the cells whose
+        centroid is in it) times the bed's cos²θ at the vertex (n_y², the normal component
+        per unit bed length): ρ g H cos²θ under a layer of vertical thickness H. It replaces
+        the structured overburden rows; it is smoothed over a bin (a block's end, a steep
+        front) and quasi-static. The viscous step loads the bed by the larger of it and
+        p + the half cell's weight.
+        """
+        weight = self.bins.integrate(self.gamma * c * self._weight_g
+                                     * self.vol.x.array[: self._nq]) / self.bins.dx
+        vx = channel_coordinates(self.viscous.vertex_x, self.frame)[:, 0]
+        index = np.clip((vx / self.bins.dx).astype(np.int64), 0, self.bins.n - 1)
+        return weight[index]
+
+    def _cells_above(self) -> np.ndarray:
+        """Mean c across the upward-facing facets of every owned cell (triangles)."""
+        return self._assemble(self.f_above)[: self._nq] / self._up_length
 
     def _friction_pressure(self, p_owned: np.ndarray) -> np.ndarray:
         """Pressure that loads friction (Pa, owned cells): p, or the overburden where larger.
@@ -545,6 +742,10 @@ class FEMSolver:
         """
         c = self.c.x.array[: self._nq]
         rho_g = self.gamma * c * (-self.weight_gy)
+        if self.viscous is not None and self.simplex:
+            return rheology_pressure(p_owned, self._cells_above(),
+                                     self.gamma * c * self._weight_g, 2.0 * self._half_dy,
+                                     self.c_star)
         if self.viscous is not None:
             return rheology_pressure(p_owned, cell_above(self._overburden, c), rho_g,
                                      self._dy, self.c_star)
@@ -561,7 +762,13 @@ class FEMSolver:
         xy = channel_coordinates(x.T, self.frame)
         return xy[:, 0], xy[:, 1]
 
-    def _flux_of(self, vector) -> np.ndarray:
+    def _flux_of_field(self, field) -> np.ndarray:
+        """∫_e v·n ds of the field ``v = field(x)`` (RT interpolation) on every local facet."""
+        g = fem.Function(self.V)
+        g.interpolate(field)
+        return g.x.array * self.inner
+
+    def _flux_of(self, vector, snap: bool = True) -> np.ndarray:
         """∫_e v·n ds of a constant lab vector v on every local facet (|v| m), 0 on walls.
 
         Where v is parallel to the facet the flux is round-off of the coordinates (gmsh's
@@ -572,6 +779,8 @@ class FEMSolver:
         vx, vy = (float(v) for v in vector)
         g.interpolate(lambda x: np.vstack([np.full_like(x[0], vx), np.full_like(x[0], vy)]))
         flux = g.x.array * self.inner
+        if not snap:
+            return flux
         small = np.abs(flux) < ROUND_OFF_FLUX * math.hypot(vx, vy) * self.length
         return np.where(small, 0.0, flux)
 
@@ -673,13 +882,20 @@ class FEMSolver:
         """Run-contract metadata of the discretisation."""
         nv = self.V.dofmap.index_map.size_global
         nq = self.Q.dofmap.index_map.size_global
-        counts = structured_counts(self.spec)
+        if self.simplex:
+            element, grid = "rt0-dg0 (RT1 velocity on triangles, DG0 c and p)", None
+        else:
+            counts = structured_counts(self.spec)
+            element = "rt0-dg0 (RTCF1 velocity, DQ0 c and p)"
+            grid = [counts["nx"], counts["ny"]]
         out = {
             "cells": nq,
             "dofs": nv + 2 * nq,
-            "element": "rt0-dg0 (RTCF1 velocity, DQ0 c and p)",
+            "element": element,
+            "mesh": self.scene.geometry.mesh,
+            "two_point_floored": getattr(self, "two_point_floored", None),
             "h": self.spec.h,
-            "grid": [counts["nx"], counts["ny"]],
+            "grid": grid,
             "ranks": self.comm.size,
             "friction": ("projection" if self.friction is not None
                          else "regularised" if self.viscous is not None else "none"),
@@ -790,8 +1006,8 @@ class FEMSolver:
         lam = self._lam
         friction, viscous = self.friction, self.viscous
         if friction is not None or viscous is not None:
-            half_weight = (0.5 * self.gamma * self.c.x.array[: self._nq] * (-self.weight_gy)
-                           * self._dy)
+            half_weight = (self.gamma * self.c.x.array[: self._nq] * self._weight_g
+                           * self._half_dy)
             p_load = self._friction_pressure(pk)
         if friction is not None:
             friction.set_masses((self.inner / mass)[: self._nv])
@@ -865,6 +1081,11 @@ class FEMSolver:
     # -- sub-steps --------------------------------------------------------------------------------
     def _face_mass(self, sides) -> np.ndarray:
         """Lumped facet mass M_e = max(mean γc, floor) ΔV_e/|e|² (dof units); 1 on walls."""
+        if self.simplex:  # each half of the two-point mass with its own cell's density
+            a, b = self._half_mass
+            mass = self.gamma * (sides[0] * a + sides[1] * b)
+            mass = np.maximum(mass, MASS_FLOOR * self.gamma * self.c_star * self.mass_geometric)
+            return np.where(self.inner > 0, mass, 1.0)
         rho = 0.5 * self.gamma * (sides[0] + sides[1])
         rho = np.maximum(rho, MASS_FLOOR * self.gamma * self.c_star)
         return np.where(self.inner > 0, rho * self.mass_geometric, 1.0)
@@ -873,6 +1094,8 @@ class FEMSolver:
         """Facet mass fluxes G = γ c_up U of the old state, at cell centres and at vertices."""
         U = self.u.x.array
         self.G.x.array[:] = self.gamma * self._upwind(sides, U) * U
+        if self.simplex:  # the simplex transport reads G itself
+            return
         self.g_centre.interpolate(self.G)
         self.g_vertex.x.array[:] = self._assemble(self.f_g_vertex) / self._lumped_p1
 
@@ -933,8 +1156,12 @@ class FEMSolver:
             # stress) as the projection's: by p, a launched block decelerates at 3.85 m/s²
             # instead of g tan φ = 4.78 (its dilating ends carry no p)
             c = self.c.x.array[: self._nq]
-            p_wall = np.maximum(pk, self._overburden(self.gamma * c * (-self.weight_gy)))
-            self.viscous.update(self._u_fric, p_load, c, half_weight, m_dt, p_wall)
+            p_bed = None
+            if self.simplex:  # no columns: the load of η, and the weight above at the bed
+                p_wall, p_bed = p_load, self._bed_load(c)
+            else:
+                p_wall = np.maximum(pk, self._overburden(self.gamma * c * (-self.weight_gy)))
+            self.viscous.update(self._u_fric, p_load, c, half_weight, m_dt, p_wall, p_bed)
         sol, reason = self.viscous.solve(m_dt * (U0 + gp)[:nv])
         if reason < 0:
             raise SolverDiverged(f"viscous step: KSP diverged (reason {reason})",
