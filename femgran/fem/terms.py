@@ -58,6 +58,8 @@ class Measures:
             along a facet, so one point is exact; UFL's estimated degree took two points and
             cost 18 % more per assembly of the joint pressure operator (9000 cells: 49 against
             60 ms with its right-hand side; the FEM–FV cross-checks unchanged).
+        dS_full: interior facet measure with UFL's estimated degree, for integrands that vary
+            along a facet (full RT traces: :func:`momentum_transport_simplex`).
         ds: exterior facet measure.
         dS_vertex, ds_vertex: facet integrals at the two facet end points, weight 1/2 each.
     """
@@ -75,6 +77,7 @@ class Measures:
         self.dx_vertex = ufl.Measure("dx", domain=mesh, metadata=vertex)
         self.dx_midpoints = ufl.Measure("dx", domain=mesh, metadata=midpoints)
         self.dS = ufl.Measure("dS", domain=mesh, metadata=midpoint)
+        self.dS_full = ufl.Measure("dS", domain=mesh)
         self.ds = ufl.Measure("ds", domain=mesh)
         self.dS_vertex = ufl.Measure("dS", domain=mesh, metadata=vertex)
         self.ds_vertex = ufl.Measure("ds", domain=mesh, metadata=vertex)
@@ -169,7 +172,7 @@ def momentum_transport_simplex(u, v, g, n, m: Measures):
     gn = ufl.dot(g("+"), n("+"))  # toward side −
     facet = (ufl.max_value(gn, 0.0) * ufl.dot(u("-") - u("+"), v("-"))
              + ufl.max_value(-gn, 0.0) * ufl.dot(u("+") - u("-"), v("+")))
-    return cell * m.dx + facet * m.dS
+    return cell * m.dx + facet * m.dS_full
 
 
 def side_weights(c, u_dir, n, c_star: float, packed: float):
