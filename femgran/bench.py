@@ -138,6 +138,10 @@ METHODS: tuple[Method, ...] = (
     Method("fem rt0-dg0 thesis regularised", "fem",
            ("physics.coulomb=thesis", "numerics.fem.friction=regularised"),
            "numerics.fem.sign_width"),
+    # the same tensor form on unstructured triangles (RT1/DG0, two-point facet mass)
+    Method("fem rt1-dg0 unstructured tensor regularised", "fem",
+           ("geometry.mesh=unstructured", "physics.coulomb=tensor",
+            "numerics.fem.friction=regularised"), "numerics.fem.sign_width"),
     Method("fem rt0-dg0 tensor mu(I)", "fem",
            ("physics.coulomb=tensor", "numerics.fem.friction=regularised",
             "physics.rheology=mu_i"), "numerics.fem.sign_width"),
