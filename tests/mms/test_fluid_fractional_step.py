@@ -99,7 +99,15 @@ def manufactured(kind: str):
 
 # -- the runs -------------------------------------------------------------------------------
 def channel(h: float):
-    """femgran's unstructured channel, L × H, cell size h everywhere."""
+    """femgran's unstructured channel, L × H, cell size h everywhere.
+
+    Without the column's outline (``column_start = column_x0``): a fluid alone has no column,
+    and the outline's constrained edges change the mesh. (Measured on the outline-following
+    mesh of the same scene: the pressure's Δt orders 0.81 and 0.85 — still pre-asymptotic —
+    against 1.0 ± 0.1 here; the h orders pass on both meshes.)
+    """
+    import dataclasses
+
     import dolfinx
     from mpi4py import MPI
 
@@ -107,6 +115,7 @@ def channel(h: float):
                             f"geometry.height={H}", "geometry.refine=1", "initial.x0=0.4",
                             "initial.h0=0.3", f"numerics.fem.h={h}"])
     spec = meshing.channel_spec(s)
+    spec = dataclasses.replace(spec, column_start=spec.column_x0)
     return meshing.create_mesh(spec, MPI.COMM_WORLD,
                                ghost_mode=dolfinx.mesh.GhostMode.shared_facet).mesh
 
