@@ -76,8 +76,8 @@ MOVING_FLUIDS = ("laminar", "k-epsilon")
 
 
 class _CourantExceeded(Exception):
-    def __init__(self, courant: float, cell):
-        self.courant, self.cell = courant, cell
+    def __init__(self, courant: float, cell, field_name: str = "c"):
+        self.courant, self.cell, self.field = courant, cell, field_name
 
 
 def _outflow_courant(grid, u, v, dt):
@@ -361,7 +361,7 @@ class FVSolver:
             if level >= self.num.max_halvings:
                 raise SolverDiverged(
                     f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
-                    self.t, self.n, "c", _where(self.grid, exc.cell)) from None
+                    self.t, self.n, exc.field, _where(self.grid, exc.cell)) from None
             self._restore(state)
             if self.fluid is not None:
                 self.fluid.restore(fluid_state)

@@ -86,6 +86,27 @@ ABSENT = 1.0e-12
 #: Smallest share of the face mass floor a species gets where it is (almost) absent: keeps the
 #: friction operator C M⁻¹ Cᵀ conditioned (below 1 %, identical species keep exact shares).
 FLOOR_SHARE = 1.0e-2
+#: A species that holds less than this share of a face's solids and less than EMPTY c* there is
+#: a trace at that face: the face carries none of it (its velocity is zero and does not respond
+#: to the pressures), as the monodisperse EMPTY rule. Without it a trace (c ~ 1e-11, crept in at
+#: the LCP's tolerance) next to a cell where the species' packing pressure holds it out (kinetic
+#: sieving: large grains held above packed fines) took the pressure gradient on its floor mass
+#: and reached 1e4 m/s (A1.6 in k–ε air, a = 3, 2 cm: diverged at 0.38 s with an outflow Courant
+#: number 15.7 at Δt/64). Identical species of shares >= 1 % are never traces (split invariance).
+TRACE_SHARE = 1.0e-2
+
+
+def carried(c_face, total_face, c_ref: float):
+    """Faces that carry a species: the mixture is not empty and the species is not a trace there.
+
+    Args:
+        c_face: the species' face fractions (N, ...) (mean of the two cells).
+        total_face: the mixture's face fraction Σα cα (...).
+        c_ref: the loose packing c* (-).
+    """
+    share = c_face / np.where(total_face > 0, total_face, 1.0)
+    trace = (c_face <= EMPTY * c_ref) & (share < TRACE_SHARE)
+    return (total_face > EMPTY * c_ref) & (c_face > ABSENT * c_ref) & ~trace
 
 
 def species_limits(cs: np.ndarray, diameters, loose_packing: float, sigma: float):
@@ -435,7 +456,8 @@ class FVMixture(FVSolver):
             courant = np.where(cs_old[a] > 0, _outflow_courant(gr, uk[a], vk[a], dt), 0.0)
             if courant.max() > 1.0 + 1e-9:
                 at = np.unravel_index(np.argmax(courant), courant.shape)
-                raise _CourantExceeded(float(courant.max()), at)
+                raise _CourantExceeded(float(courant.max()), at,
+                                       f"c[{self.species_names()[a]}]")
             cs_new[a] = cs_old[a] - dt / vol * gr.divergence(flux_u, flux_v)
         tim["transport"] = time.perf_counter() - t3
         self.t += dt

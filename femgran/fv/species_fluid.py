@@ -136,7 +136,7 @@ class MixtureFluid(FluidPhase):
 
     def _step(self, s, dt: float):
         from femgran.fv.solver import EMPTY, MASS_FLOOR, StepInfo
-        from femgran.fv.species import ABSENT, FLOOR_SHARE
+        from femgran.fv.species import FLOOR_SHARE, carried
 
         gr, num = s.grid, s.num
         s._h = dt
@@ -162,8 +162,7 @@ class MixtureFluid(FluidPhase):
                        * vol)
             with s._species(a, cs_old[a]):
                 fluxes.append(s._mass_fluxes(cs_old[a], s.us[a, 1:-1, :], s.vs[a, :, 1:-1]))
-        live_u = (tot_u > EMPTY * cref) & (cu > ABSENT * cref)
-        live_v = (tot_v > EMPTY * cref) & (cv > ABSENT * cref)
+        live_u, live_v = carried(cu, tot_u, cref), carried(cv, tot_v, cref)
         k_u, k_v = self._drag_species(cs_old, c_old, s.us, s.vs)
         fu = _Coupling(cu, np.array(m_u), self.gamma0, k_u * vol * dt, live_u, vol, dt)
         fv = _Coupling(cv, np.array(m_v), self.gamma0, k_v * vol * dt, live_v, vol, dt)
@@ -243,7 +242,8 @@ class MixtureFluid(FluidPhase):
             courant = np.where(cs_old[a] > 0, _outflow_courant(gr, uk[a], vk[a], dt), 0.0)
             if courant.max() > 1.0 + 1e-9:
                 at = np.unravel_index(np.argmax(courant), courant.shape)
-                raise _CourantExceeded(float(courant.max()), at)
+                raise _CourantExceeded(float(courant.max()), at,
+                                       f"c[{s.species_names()[a]}]")
             cs_new[a] = cs_old[a] - dt / vol * gr.divergence(uk[a] * faces[0][a],
                                                              vk[a] * faces[1][a])
         ou, ov = 1.0 - tot_u, 1.0 - tot_v

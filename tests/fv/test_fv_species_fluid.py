@@ -169,3 +169,39 @@ def test_binary_dam_break_in_water_conserves_species_and_mixture_volume():
     assert sol.max_speed() > 0.1
     tb = sol.fluid.turbulence
     assert np.all(tb.k >= 0) and tb.k.max() > 100 * K_SEED
+
+
+def test_a_trace_of_large_grains_in_packed_fines_carries_no_momentum():
+    """The cause of A1.6's divergence (a = 3, 2 cm, k–ε air: outflow Courant number 15.7 at
+    Δt/64, t = 0.38 s), reproduced in one step: 3 mm grains packed on top of packed 0.2 mm fines
+    (A1 in k–ε air), with a trace c2 = 1e-11 of large grains crept into the fines below them.
+
+    Kinetic sieving holds the large grains out of the fines, so the large species has a packing
+    pressure (the barrier, here ~3 kPa) in fines cells that hold none or a trace of it. Before
+    the trace rule (:data:`femgran.fv.species.TRACE_SHARE`) the faces around the trace carried
+    the large species at its floor mass, the barrier's gradient drove it out of the trace cell at
+    ~1e4 m/s and the step diverged at once (measured: outflow Courant number 97.7 > 1 even at
+    Δt/64, cell (2, 4)); now those faces carry nothing. Measured over 4 steps: the large grains
+    below 0.08 m/s, every species' mass to round-off. (The Picard iteration of this violent
+    start does not converge in every step, with or without the trace.) Repeat by hand with the
+    state below and ``FVSolver.step``.
+    """
+    s = scenes.get("A1.4", ["initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.2",
+                            "numerics.fv.dx=0.02"])
+    sol = FVSolver(s)
+    assert isinstance(sol.fluid, MixtureFluid) and sol.fluid.turbulence is not None
+    cs = np.zeros_like(sol.cs)
+    cs[0, :5, :5] = 0.6  # fines packed at the base of a 0.1 m wide column
+    cs[1, :5, 5:10] = 0.6  # large grains packed on top of them
+    cs[1, 2, 4] = 1e-11  # the trace, in the fines' top row
+    sol.cs = cs
+    sol._sync()
+    sol.masses0 = sol.masses()
+    sol.mass0 = sum(sol.masses0)
+    for _ in range(4):  # 0.01 s
+        sol.step()
+    assert sol.ps[1][2, 4] > 1e3  # the barrier at the trace: measured 3.5 kPa
+    assert max(np.abs(sol.us[1]).max(), np.abs(sol.vs[1]).max()) < 0.2  # measured 0.076 m/s
+    assert sol.max_speed() < 1.0  # measured 0.20 m/s
+    for m, m0 in zip(sol.masses()[1:], sol.masses0[1:]):
+        assert abs(m / m0 - 1) < 1e-12
