@@ -49,9 +49,10 @@ from femgran.closures.drag import drag_function, drag_work, slip_speed
 from femgran.fem.fluid import FluidPhase
 from femgran.fem.lcp import BoundedVI
 from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed
-from femgran.fem.species import ABSENT, species_side_weights
+from femgran.fem.species import species_side_weights
 from femgran.fv.fluid import FREE_DONOR_ITERATIONS, INITIAL_PRESSURE_STEPS, MIXTURE_TOL
 from femgran.fv.solver import EMPTY, PACKING_TOL, SolverDiverged, StepInfo
+from femgran.fv.species import carried
 from femgran.fv.species_fluid import FREE_LOAD_ITERATIONS
 
 __all__ = ["MixtureFluid"]
@@ -219,8 +220,8 @@ class MixtureFluid(FluidPhase):
         masses = s._species_masses(cbar)
         m0 = np.where(inner > 0, self.gamma0 * o * s.mass_geometric, 1.0)
         ks = self._drag_species()
-        live = [(total > EMPTY * s.c_star) & (cbar[a] > ABSENT * s.c_star) & (inner > 0)
-                for a in range(n)]
+        # faces that carry each species: not empty, not a trace (as the FV, fv.species.carried)
+        live = [carried(cbar[a], total, s.c_star) & (inner > 0) for a in range(n)]
         kappa = [np.where(live[a], ks[a] * s.mass_geometric * dt, 0.0) for a in range(n)]
         # the per-facet mass-and-drag matrix M (fluid first), its inverse and the response R
         L = inner.size

@@ -86,12 +86,12 @@ ABSENT = 1.0e-12
 #: Smallest share of the face mass floor a species gets where it is (almost) absent: keeps the
 #: friction operator C M⁻¹ Cᵀ conditioned (below 1 %, identical species keep exact shares).
 FLOOR_SHARE = 1.0e-2
-#: A species that holds less than this share of a face's solids and less than EMPTY c* there is
-#: a trace at that face: the face carries none of it (its velocity is zero and does not respond
-#: to the pressures), as the monodisperse EMPTY rule. Without it a trace (c ~ 1e-11, crept in at
-#: the LCP's tolerance) next to a cell where the species' packing pressure holds it out (kinetic
-#: sieving: large grains held above packed fines) took the pressure gradient on its floor mass
-#: and reached 1e4 m/s (A1.6 in k–ε air, a = 3, 2 cm: diverged at 0.38 s with an outflow Courant
+#: A species that holds less than this share of a face's solids and at most EMPTY c* there is a
+#: trace at that face: the face carries none of it (its velocity is zero and does not respond to the
+#: pressures), as the monodisperse EMPTY rule. Without it a trace (c2 = 3e-11, crept in below the
+#: LCP's tolerance) beside a cell where the species' packing pressure holds it out (kinetic
+#: sieving: large grains held out of packed fines) took that pressure's gradient on its floor mass
+#: and reached 1.3e4 m/s (A1.6 in k–ε air, a = 3, 2 cm: diverged at 0.38 s, outflow Courant
 #: number 15.7 at Δt/64). Identical species of shares >= 1 % are never traces (split invariance).
 TRACE_SHARE = 1.0e-2
 

@@ -52,19 +52,24 @@ def test_binary_in_water_is_the_fv_scheme():
     interaction of 2.38), 0.15 s: the FEM series are the FV's.
 
     Measured (``python -m pytest tests/fem/test_fem_species_fluid.py -k binary_in_water``;
-    about 25 s for both backends on a loaded machine): fronts 2.7e-11 m, centres of mass
-    3.2e-12 m, segregation index 1.0e-11, corner pressure 2.3e-4 Pa of 1.35 kPa. Tolerances
-    about 30x those."""
+    about 40 s for both backends on a loaded machine): fronts 8.7e-9 m (the fines' front
+    2.5e-7 m), centres of mass 2.0e-8 m, segregation index 3.3e-8, corner pressure 0.32 Pa of
+    1.35 kPa. Before the trace rule (:func:`femgran.fv.species.carried`, both backends) this
+    was 2.7e-11 m, 3.2e-12 m, 1.0e-11 and 2.3e-4 Pa; from t = 0.02 s the front carries
+    trace faces of a species (< 1 % of the solids, < 1e-4 c*) whose velocity is now zero, and
+    the frictional step amplifies the backends' round-off there as in air (see the next test
+    but one). Without the rule in the FEM only, the fronts differ by 1.7e-7 m. Tolerances ~10x
+    the measured values, as in air."""
     s = scenes.get("B1.1", BASE + WATER + ["time.t_end=0.15"])
     assert s.physics.friction
     d, names = differences(s)
     assert d["flow"] > 1.15  # it did flow (the front 0.110 → 0.130 m)
     for key in ["x_front"] + [f"x_front_{n}" for n in names]:
-        assert d[key] < 1e-9, key
+        assert d[key] < 3e-6, key
     for key in [f"{k}_{n}" for n in names for k in ("x_cm", "y_cm")]:
-        assert d[key] < 1e-10, key
-    assert d["segregation_index"] < 3e-10
-    assert d["p_corner"] < 5e-6 * d["p_corner_max"]
+        assert d[key] < 3e-7, key
+    assert d["segregation_index"] < 3e-7
+    assert d["p_corner"] < 3e-3 * d["p_corner_max"]
 
 
 def test_frictionless_binary_in_k_epsilon_air_is_the_fv_scheme_to_round_off():
