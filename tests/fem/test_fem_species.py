@@ -194,6 +194,49 @@ def test_species_limits_of_identical_species_and_the_held_deficit():
                                [[0.0], [0.4]])
 
 
+def test_deposit_layering_of_a_sieving_binary_is_the_fv_one():
+    """A1.4 (layered 0.2 + 3 mm, σ = 1.4) in air at rest (``physics.fluid = buoyancy``) with
+    Coulomb friction, a = 2, x0 = 0.1 m, 2 cm cells, Δt = 1 ms, to 0.6 s (the front at 0.40 m
+    from 0.5 s on; creeping by then): front, segregation index and the deposit's layering —
+    ``top_layer_thickness``, the large-rich top layer where c1 < 0.1 (figure 5.10) — of the FEM
+    against the FV.
+
+    Measured (``python -m pytest tests/fem/test_fem_species.py -k deposit_layering``, about
+    60 s for both backends on a loaded machine): to 0.3 s the front differs by 1.4e-6 m, the
+    segregation index by 3.3e-6 and the top layer not at all (1e-13 m); from 0.35 s the
+    frictional mixture step's round-off amplification (see the tests above) grows: at 0.6 s
+    the fronts differ by 0.011 m (half a cell: FEM 0.403, FV 0.414 m), the top layer by one cell
+    in one of the 15 deposit columns (0.0063 against 0.0053 m, a difference of 1.3e-3 m) and
+    the segregation index by 1.7e-4 (final −0.0035). The corner pressure differs by 0.62 kPa
+    (not asserted: the held species' split of the packed bed's pressure). Tolerances ~2-10x.
+    """
+    s = scenes.get("A1.4", BINARY[1:] + [
+        "physics.fluid=buoyancy", "initial.aspect_ratio=2", "initial.x0=0.1",
+        "geometry.length=0.6", "time.output_interval=0.01", "time.t_end=0.6",
+        "time.stop_at_rest=false"])
+    assert s.physics.friction and s.physics.sieving_sigma == 1.4
+    fem, fv = run(s, backend="fem"), run(s, backend="fv")
+    assert fem.status == fv.status == "completed"
+    a, b = fem.series, fv.series
+    assert np.array_equal(a["t"], b["t"])
+    early = a["t"] <= 0.3 + 1e-9
+
+    def diff(key, mask=slice(None)):
+        return float(np.abs(np.asarray(a[key])[mask] - np.asarray(b[key])[mask]).max())
+
+    assert diff("x_front", early) < 1.5e-5
+    assert diff("segregation_index", early) < 3e-5
+    assert diff("top_layer_thickness", early) < 1e-9
+    assert b["top_layer_thickness"][early].max() > 0.01  # a large-rich top layer forms
+    assert diff("x_front") < 0.02  # one cell
+    assert diff("top_layer_thickness") < 0.003  # two cells in one of 15 columns
+    assert diff("segregation_index") < 5e-4
+    assert abs(b["segregation_index"][-1]) > 2e-3
+    for n in (sp.name for sp in s.species):  # the cell areas' sums differ by 1.4e-12 on 0.6 m
+        np.testing.assert_allclose(a[f"mass_{n}"], b[f"mass_{n}"], rtol=1e-11)
+    assert fem.summary["mass_drift_rel"] < 1e-12 and fv.summary["mass_drift_rel"] < 1e-12
+
+
 SCRIPT = textwrap.dedent(
     """
     import json
