@@ -22,7 +22,10 @@ not a maximum. In water the fines slow the front (Fr 0.369 → 0.329 at 28.6 %),
 "damped" only in the sense that there is none; but the water fronts have not reached a
 constant speed by 0.9 s (A2.4 and A2.7 are fastest in their last sample, A2.1's maximum is a
 transient at 0.2 s), so the water curve is not a measurement of the thesis's u_F.
-Repeat one point with
+Dry (``physics.fluid=none``) A1.1 and A1.7 give the same u_F, 1.546 m/s (without collisions the
+diameter enters only through the fluid): k–ε air slows the 3 mm column by 0.7 % and speeds the
+0.2 mm column up by 3.4 %; dry, sieving alone lifts A1.4 to 1.572 m/s (it then diverges at
+0.645 s, the dry species step having no trace rule), air removes that gain. Repeat one point with
 ``femgran run A1.4 --set initial.aspect_ratio=6 --set numerics.fv.dx=0.01
 --set geometry.length=1.0 --set time.t_end=0.7``.
 """
