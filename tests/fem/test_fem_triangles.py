@@ -31,6 +31,7 @@ import textwrap
 import numpy as np
 import pytest
 from _ranks import MPIEXEC, run_on_ranks
+from _rungs import bounds_and_mass, min_c, track_min_c
 from mpi4py import MPI
 
 from femgran import scenes
@@ -47,17 +48,6 @@ FRICTIONLESS = ["physics.friction=false"]
 def scene(*extra):
     """Thesis set 1, dry, on unstructured triangles."""
     return scenes.get("set1", TRI + list(extra))
-
-
-def min_c(sol) -> float:
-    return sol.comm.allreduce(float(sol.c.x.array[: sol._nq].min()), op=MPI.MIN)
-
-
-def bounds_and_mass(sol, c_min=None):
-    """Rung 5: mass drift < 1e-8 relative, c <= c*(1 + 1e-3), c >= −1e-8."""
-    assert abs(sol.masses()[0] / sol.mass0 - 1.0) < 1e-8
-    assert sol.overshoot() <= 1e-3 * sol.c_star
-    assert (min_c(sol) if c_min is None else c_min) >= -1e-8
 
 
 def cell_velocity(sol):
@@ -165,15 +155,7 @@ def dam_break(*extra):
 def _front_run(*extra):
     s = dam_break(*extra)
     sol = FEMSolver(s)
-    seen = {"c_min": min_c(sol)}
-    step = sol.step
-
-    def tracked():
-        info = step()
-        seen["c_min"] = min(seen["c_min"], min_c(sol))
-        return info
-
-    sol.step = tracked
+    seen = track_min_c(sol)
     res = run(s, backend="fem", solver=sol)
     ratio = res.summary["front_speed_max"] / math.sqrt(2 * G * s.h0)
     print(f"\nfront speed {res.summary['front_speed_max']:.3f} m/s, ratio {ratio:.3f}")

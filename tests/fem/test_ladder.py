@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+from _rungs import bounds_and_mass, track_min_c
 from mpi4py import MPI
 
 from femgran import scenes
@@ -31,31 +32,6 @@ def layer(*extra):
     return scene("initial.x0=0.3", "initial.h0=0.1", "geometry.length=0.3",
                  "geometry.height=0.2", "numerics.fem.h=0.01", "numerics.fem.dt=0.0025",
                  "boundary.solid_wall=free-slip", *extra)
-
-
-def min_c(sol) -> float:
-    return sol.comm.allreduce(float(sol.c.x.array[: sol._nq].min()), op=MPI.MIN)
-
-
-def bounds_and_mass(sol, c_min=None):
-    """Rung 5: mass drift < 1e-8 relative, c <= c*(1 + 1e-3), c >= −1e-8."""
-    assert abs(sol.masses()[0] / sol.mass0 - 1.0) < 1e-8
-    assert sol.overshoot() <= 1e-3 * sol.c_star
-    assert (min_c(sol) if c_min is None else c_min) >= -1e-8
-
-
-def track_min_c(sol):
-    """Wrap ``sol.step`` so that the smallest c over all steps is recorded."""
-    seen = {"c_min": min_c(sol)}
-    step = sol.step
-
-    def tracked():
-        info = step()
-        seen["c_min"] = min(seen["c_min"], min_c(sol))
-        return info
-
-    sol.step = tracked
-    return seen
 
 
 def cell_velocity(sol):
