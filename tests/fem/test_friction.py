@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 import pytest
-from test_ladder import bounds_and_mass, cell_velocity, layer, min_c
+from _rungs import bounds_and_mass, min_c
+from test_ladder import cell_velocity, layer
 
 from femgran import scenes
 from femgran.fem.solver import FEMSolver

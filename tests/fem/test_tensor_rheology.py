@@ -35,8 +35,9 @@ import textwrap
 import numpy as np
 import pytest
 from _ranks import MPIEXEC, run_on_ranks
+from _rungs import bounds_and_mass, min_c
 from test_friction import _block, _mean_velocity, _unit_x, friction_layer
-from test_ladder import bounds_and_mass, dam_break, layer, min_c
+from test_ladder import dam_break, layer
 
 from femgran import scenes
 from femgran.closures import kinetic
