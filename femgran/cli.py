@@ -78,6 +78,7 @@ def describe_scene(s: Scene) -> str:
         f"# reduced gravity g' = {s.reduced_gravity:.4g} m/s^2; fluid model: {s.physics.fluid}",
         f"# simulated species: {', '.join(sp.name for sp in effective_species(s))}",
         f"# FV grid {nx} x {ny} = {nx * ny} cells (dx = {fv.dx:g} m, dt = {fv.dt:g} s)",
+        f"# FEM {g.mesh} mesh, h = {s.numerics.fem.h:g} m, dt = {s.numerics.fem.dt:g} s",
     ]
     ps = percent_small(s)
     if ps is not None:
@@ -146,8 +147,8 @@ def cmd_mesh(args) -> int:
     return 0
 
 
-#: The demo's resolution, applied before the user's ``--set``: 2 cm cells, the default scene to
-#: rest in about 30 s with the FV backend on one core (``make demo``).
+#: The demo's resolution, applied before the user's ``--set``: 2 cm cells and 5 ms steps, at which
+#: both backends bring the default scene to rest in about a minute on one core (``make demo``).
 DEMO_RESOLUTION = ("numerics.fv.dx=0.02", "numerics.fv.dt=0.005", "numerics.fem.h=0.02",
                    "numerics.fem.dt=0.005")
 
@@ -241,7 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_scene_args(sp, default=scenes.DEFAULT)
     sp.add_argument("--out", default="results/demo", help="output folder")
-    sp.add_argument("--backend", default="fv", help="fv (finite-volume reference) or fem")
+    sp.add_argument("--backend", default="fem", help="fem (default) or fv (the FV reference)")
     sp.add_argument(
         "--initial-only", action="store_true", help="write the initial state only (no run)"
     )

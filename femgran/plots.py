@@ -77,4 +77,12 @@ def run_plots(result, solver, out: Path) -> list[Path]:
         paths.append(out / "state.png")
         fig.savefig(paths[-1], dpi=120)
         plt.close(fig)
+    elif hasattr(solver, "mesh"):  # the FEM's cells, gathered to rank 0 and drawn off-screen
+        from femgran.io import cell_field_png
+
+        png = cell_field_png(out / "state.png", solver.mesh, solver.c.x.array, "c",
+                             title=f"volume fraction at t = {summ['t_end']:.3g} s",
+                             clim=(0.0, solver.c_star))
+        if png is not None:
+            paths.append(png)
     return paths

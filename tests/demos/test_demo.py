@@ -191,27 +191,34 @@ def test_demo_on_two_ranks(tmp_path, demo):
     assert (out / "initial.png").read_bytes()[:8] == PNG_SIGNATURE
 
 
-def test_demo_runs_the_collapse_after_the_initial_state(tmp_path):
+@pytest.mark.parametrize(
+    ("backend_args", "backend", "series"),
+    [([], "fem", "fields.bp"), (["--backend", "fv"], "fv", "fields.pvd")],
+    ids=["default-fem", "fv"],
+)
+def test_demo_runs_the_collapse_after_the_initial_state(tmp_path, backend_args, backend, series):
     """``femgran demo`` without ``--initial-only``: the collapse runs and writes the run contract.
 
-    Tiny (5 cm cells, 0.3 s) so the test is quick; ``make demo`` runs the same to rest at 2 cm.
+    The FEM backend by default, the FV reference with ``--backend fv``. Tiny (5 cm cells, 0.3 s)
+    so the test is quick; ``make demo`` runs the same to rest at 2 cm.
     """
     out = tmp_path / "demo"
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
-        code = main(["demo", "--set", "numerics.fem.h=0.05", "--set", "numerics.fv.dx=0.05",
-                     "--set", "numerics.fv.dt=0.01", "--set", "time.t_end=0.3", "--out", str(out)])
+        code = main(["demo", *backend_args, "--set", "numerics.fem.h=0.05", "--set",
+                     "numerics.fem.dt=0.01", "--set", "numerics.fv.dx=0.05", "--set",
+                     "numerics.fv.dt=0.01", "--set", "time.t_end=0.3", "--out", str(out)])
     assert code == 0
     for name in FILES:
         assert (out / name).exists(), name
     run_dir = out / "collapse"
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["backend"] == "fv" and summary["status"] == "completed"
-    assert summary["dx"] == pytest.approx(0.05) and summary["dt"] == pytest.approx(0.01)
+    assert summary["backend"] == backend and summary["status"] == "completed"
+    assert summary["dt"] == pytest.approx(0.01)
     assert summary["t_end"] == pytest.approx(0.3)
     assert summary["x_front_final"] > X0  # the column has begun to spread
     assert abs(summary["mass_drift_rel"]) < 1e-12
-    for name in ("timeseries.csv", "fields.pvd", "front.png", "deposit.png", "state.png"):
+    for name in ("timeseries.csv", series, "front.png", "deposit.png", "state.png"):
         assert (run_dir / name).exists(), name
     assert f"wrote {run_dir}" in printed.getvalue()
 
@@ -224,8 +231,8 @@ def test_demo_refuses_the_serial_fv_backend_under_mpi(tmp_path):
         "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p),
     }
     done = subprocess.run(
-        [str(MPIEXEC), "-n", "2", sys.executable, "-m", "femgran.cli", "demo", "--out",
-         str(tmp_path / "d")],
+        [str(MPIEXEC), "-n", "2", sys.executable, "-m", "femgran.cli", "demo", "--backend", "fv",
+         "--out", str(tmp_path / "d")],
         capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path,
     )
     assert done.returncode == 2

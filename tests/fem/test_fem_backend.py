@@ -91,7 +91,8 @@ def test_run_writes_the_contract_with_a_vtx_series(tmp_path):
     assert summary["mass_drift_rel"] < 1e-12
     bp = tmp_path / "fields.bp"
     assert bp.is_dir() and any(bp.iterdir())
-    assert (tmp_path / "front.png").is_file()
+    for png in ("front.png", "deposit.png", "state.png"):
+        assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
 
 
 def test_petsc_options_are_set_per_sub_step():
