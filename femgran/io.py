@@ -1,4 +1,4 @@
-"""Output files: ParaView time series (VTX/ADIOS2 and XDMF/HDF5) and PNG pictures of fields.
+"""Output files: ParaView time series (VTX/ADIOS2, XDMF/HDF5), the ParaView state, PNG pictures.
 
 Solvers never open files; these writers are called by the run loop's subscribers and by the
 command line. Everything here is MPI-collective unless it says rank 0.
@@ -13,7 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["write_fields_xdmf", "write_fields_vtx", "cell_field_png"]
+__all__ = ["write_fields_xdmf", "write_fields_vtx", "write_collapse_state", "cell_field_png"]
 
 _LINEAR_VTK = {69: 5, 70: 9}  # VTK_LAGRANGE_TRIANGLE -> VTK_TRIANGLE, _QUADRILATERAL -> VTK_QUAD
 
@@ -80,6 +80,50 @@ def write_fields_vtx(path: Path, mesh, functions: Sequence, t: float = 0.0) -> P
     return path
 
 
+#: the ParaView state every run writes beside its ``fields.pvd`` (rank 0)
+COLLAPSE_STATE = "collapse.pvsm"
+
+
+def write_collapse_state(
+    path: Path, series: Path, c_star: float, bounds: tuple[float, float, float, float]
+) -> Path:
+    """Write the ParaView state of the column collapse for the time series ``series``.
+
+    The state (``femgran/templates/collapse.pvsm.template``, built once with pvpython by
+    ``build_collapse_pvsm.py`` beside it) shows c of the cells over the fixed range 0..c*,
+    arrows of u_solid (length |u| × H/6 s, H the channel's height), the time, and the channel
+    ``bounds`` = (x_min, x_max, y_min, y_max) in a 2-D parallel projection. The series is
+    named by its absolute path; for a moved folder load the state with ParaView's "Search
+    files under specified directory" (pvpython: ``LoadState(path, data_directory=folder)``).
+    Serial: the caller writes it on one rank.
+    """
+    from importlib.resources import files
+    from string import Template
+
+    if not 0 < c_star <= 1:
+        raise ValueError(f"c_star: the packing fraction must be in (0, 1], got {c_star!r}")
+    x0, x1, y0, y1 = bounds
+    width, height = x1 - x0, y1 - y0
+    if not (width > 0 and height > 0):
+        raise ValueError(f"bounds: need x_min < x_max and y_min < y_max, got {bounds!r}")
+    text = files("femgran.templates").joinpath("collapse.pvsm.template").read_text()
+    # view 1600 × 700 px: half its height is the parallel scale; margins for the colour bar
+    # below the channel and the time above it
+    scale = max(0.72 * height, 0.55 * width * 700 / 1600)
+    values = {f"c{i}": f"{c_star * i / 4:.12g}" for i in range(4)}
+    values.update(
+        c_star=f"{c_star:.12g}",
+        series=str(Path(series).resolve()),
+        cx=f"{x0 + width / 2:.12g}",
+        cy=f"{y0 + height / 2 - 0.12 * height:.12g}",
+        scale=f"{scale:.12g}",
+        arrow_scale=f"{height / 6:.12g}",
+    )
+    path = Path(path)
+    path.write_text(Template(text).substitute(values))
+    return path
+
+
 def cell_field_png(
     path: Path,
     mesh,
@@ -135,9 +179,19 @@ def cell_field_png(
     grid = grids[0] if len(grids) == 1 else pyvista.merge(grids)
     plotter = pyvista.Plotter(off_screen=True, window_size=(1600, 700))
     plotter.add_mesh(
-        grid, scalars=name, cmap="viridis", clim=clim, show_edges=grid.n_cells <= 5000,
-        scalar_bar_args={"title": name, "vertical": False, "position_x": 0.3, "position_y": 0.02,
-                          "width": 0.4, "height": 0.08},
+        grid,
+        scalars=name,
+        cmap="viridis",
+        clim=clim,
+        show_edges=grid.n_cells <= 5000,
+        scalar_bar_args={
+            "title": name,
+            "vertical": False,
+            "position_x": 0.3,
+            "position_y": 0.02,
+            "width": 0.4,
+            "height": 0.08,
+        },
     )
     if title:
         plotter.add_text(title, font_size=12)

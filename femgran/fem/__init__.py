@@ -18,7 +18,7 @@ transport of c — the scheme of :mod:`femgran.fv` step for step.
   buoyancy) and the Coulomb part of the solid–solid force;
 - :mod:`femgran.fem.species_fluid`: N solid species in a moving fluid;
 - :mod:`femgran.fem.mesh`: the channel mesh with shared-facet ghosts, deposit-profile bins;
-- :mod:`femgran.fem.output`: the VTX ParaView writer.
+- :mod:`femgran.fem.output`: the ParaView writer (VTX and VTK series, the state).
 
 Import :mod:`femgran` before this package (it orders MPI ahead of DOLFINx).
 """

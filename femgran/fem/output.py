@@ -1,21 +1,31 @@
-"""ParaView output of the FEM fields: a VTX (ADIOS2 BP4) time series, ``fields.bp``.
+"""ParaView output of the FEM fields: VTX (``fields.bp``) and VTK (``fields.pvd``) time series.
+
+``fields.pvd`` holds the same fields as the ADIOS2 BP4 ``fields.bp``, one ``.pvtu`` with a
+``.vtu`` per rank per output time under ``fields/``, which ParaView's built-in readers open
+(ParaView 5.11 as Debian ships it has no ADIOS2 VTX reader). Rank 0 writes the ParaView state
+``collapse.pvsm`` on ``fields.pvd`` (:func:`femgran.io.write_collapse_state`).
 
 c and the packing pressure are written as they are (DQ0: one value per cell); the velocity is
 its cell-centre value, the RTCF1 field interpolated into DQ0 vectors (the mean of the normal
 velocities of opposite facets, as the FV writer averages its face velocities). Open
-``fields.bp`` in ParaView with the ADIOS2 VTX reader. With a fluid (``physics.fluid =
-"laminar"``) the fluid's cell-centre velocity ``u_fluid`` and pressure ``p_fluid`` are written
-beside them; with k–ε also ``k``, ``epsilon`` and the eddy viscosity ``mu_t``. With several
-species c and p are the totals, the velocity the mass-weighted mixture's, and each species'
-volume fraction ``c_<name>`` is written beside them.
+``fields.bp`` in ParaView with the ADIOS2 VTX reader, or ``fields.pvd`` in any ParaView (the
+fields as cell data). With a fluid (``physics.fluid = "laminar"``) the fluid's cell-centre
+velocity ``u_fluid`` and pressure ``p_fluid`` are written beside them; with k–ε also ``k``,
+``epsilon`` and the eddy viscosity ``mu_t``. With several species c and p are the totals, the
+velocity the mass-weighted mixture's, and each species' volume fraction ``c_<name>`` is
+written beside them.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from dolfinx import fem
-from dolfinx.io import VTXWriter
+from dolfinx.io import VTKFile, VTXWriter
+from mpi4py import MPI
+
+from femgran.io import COLLAPSE_STATE, write_collapse_state
 
 __all__ = ["FEMParaView"]
 
@@ -39,8 +49,26 @@ class FEMParaView:
             tb = solver.fluid.turbulence
             self.mu_t = fem.Function(solver.Q, name="mu_t")
             fields += [tb.k, tb.epsilon, self.mu_t]
+        self.fields = fields
         self.path = Path(out) / "fields.bp"
         self.writer = VTXWriter(solver.comm, self.path, fields, engine="BP4")
+        # DOLFINx writes fields/fields<n>.pvtu with a fields_p<rank>_<n>.vtu per rank, and its
+        # own fields/fields.pvd only at close; rank 0 keeps ``fields.pvd`` beside fields.bp
+        # complete after every write, as the FV writer does (the files under fields/)
+        self.comm = solver.comm
+        self.pvd = Path(out) / "fields.pvd"
+        self.times: list[float] = []
+        self.vtk = VTKFile(solver.comm, str(Path(out) / "fields" / "fields.pvd"), "w")
+        x = solver.mesh.geometry.x[:, :2]
+        some = len(x) > 0
+        bounds = [
+            self.comm.allreduce(float(f(x[:, i])) if some else sign * np.inf, op=op)
+            for i in (0, 1)
+            for f, op, sign in ((np.min, MPI.MIN, 1), (np.max, MPI.MAX, -1))
+        ]
+        if self.comm.rank == 0:
+            c_star = max(sp.packing for sp in solver.scene.species)
+            write_collapse_state(Path(out) / COLLAPSE_STATE, self.pvd, c_star, tuple(bounds))
 
     def write(self, solver) -> None:
         """Append the current state at time ``solver.t``."""
@@ -50,7 +78,25 @@ class FEMParaView:
         if self.mu_t is not None:
             self.mu_t.x.array[:] = solver.fluid.turbulence.eddy_viscosity(solver.c.x.array)
         self.writer.write(solver.t)
+        self.vtk.write_function(self.fields, solver.t)
+        self.times.append(solver.t)
+        if self.comm.rank == 0:
+            self._write_pvd()
+
+    def _write_pvd(self) -> None:
+        lines = [
+            '<?xml version="1.0"?>',
+            '<VTKFile type="Collection" version="1.0">',
+            "  <Collection>",
+        ]
+        lines += [
+            f'    <DataSet timestep="{t:.12g}" part="0" file="fields/fields{n:06d}.pvtu"/>'
+            for n, t in enumerate(self.times)
+        ]
+        lines += ["  </Collection>", "</VTKFile>", ""]
+        self.pvd.write_text("\n".join(lines))
 
     def close(self) -> None:
-        """Close the ADIOS2 file."""
+        """Close the ADIOS2 and VTK files."""
         self.writer.close()
+        self.vtk.close()

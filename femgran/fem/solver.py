@@ -908,7 +908,7 @@ class FEMSolver:
         return out
 
     def paraview_writer(self, out):
-        """A VTX (ADIOS2 BP4) time series of c, p and the cell-centre velocity."""
+        """VTX (ADIOS2 BP4) and VTK (.pvd) time series of c, p and the cell-centre velocity."""
         from femgran.fem.output import FEMParaView
 
         return FEMParaView(self, out)

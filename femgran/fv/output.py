@@ -1,7 +1,7 @@
 """ParaView output of the finite-volume fields.
 
 One VTK image-data file per output time and a ``.pvd`` collection that ParaView opens as a time
-series.
+series, and the ParaView state ``collapse.pvsm`` on it (:func:`femgran.io.write_collapse_state`).
 """
 
 from __future__ import annotations
@@ -9,6 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
+from femgran.io import COLLAPSE_STATE, write_collapse_state
 
 __all__ = ["FVParaView"]
 
@@ -25,6 +27,10 @@ class FVParaView:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.entries: list[tuple[float, str]] = []
         self.pvd = Path(out) / "fields.pvd"
+        gr = solver.grid
+        bounds = (0.0, gr.nx * gr.dx, 0.0, gr.ny * gr.dy)
+        c_star = max(sp.packing for sp in solver.scene.species)
+        write_collapse_state(Path(out) / COLLAPSE_STATE, self.pvd, c_star, bounds)
 
     def write(self, solver) -> None:
         """Write the solver's current fields as the next file of the series."""
@@ -42,8 +48,9 @@ class FVParaView:
         fluid = getattr(solver, "fluid", None)
         if fluid is not None:
             wc, zc = fluid.cell_velocity()
-            img.cell_data["u_fluid"] = np.stack([wc.T.ravel(), zc.T.ravel(),
-                                                 np.zeros(gr.n_cells)], axis=1)
+            img.cell_data["u_fluid"] = np.stack(
+                [wc.T.ravel(), zc.T.ravel(), np.zeros(gr.n_cells)], axis=1
+            )
             img.cell_data["p_fluid"] = fluid.p0.T.ravel()
             if fluid.turbulence is not None:
                 img.cell_data["k"] = fluid.turbulence.k.T.ravel()
@@ -55,11 +62,15 @@ class FVParaView:
         self._write_pvd()
 
     def _write_pvd(self) -> None:
-        lines = ['<?xml version="1.0"?>',
-                 '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
-                 "  <Collection>"]
-        lines += [f'    <DataSet timestep="{t:.6g}" group="" part="0" file="{f}"/>'
-                  for t, f in self.entries]
+        lines = [
+            '<?xml version="1.0"?>',
+            '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+            "  <Collection>",
+        ]
+        lines += [
+            f'    <DataSet timestep="{t:.6g}" group="" part="0" file="{f}"/>'
+            for t, f in self.entries
+        ]
         lines += ["  </Collection>", "</VTKFile>", ""]
         self.pvd.write_text("\n".join(lines))
 
