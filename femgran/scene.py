@@ -98,7 +98,10 @@ class Geometry:
         0.0, gt=-60, lt=60, unit="deg", doc="tilt of gravity (a sloped bed by rotated gravity)"
     )
     rotation: float = rule(
-        0.0, gt=-45, lt=45, unit="deg",
+        0.0,
+        gt=-45,
+        lt=45,
+        unit="deg",
         doc="lab frame turned by θ: mesh and gravity rotated about the origin (fem only)",
     )
     mesh: str = rule("quad", choices=MESH_KINDS, doc="FEM mesh kind")
@@ -221,7 +224,7 @@ class Numerics:
 class Output:
     """What a run writes beside ``summary.json`` and ``timeseries.csv``."""
 
-    paraview: bool = rule(True, doc="VTX/XDMF time series of the fields")
+    paraview: bool = rule(True, doc="ParaView time series of the fields (and collapse.pvsm)")
     png: bool = rule(True, doc="PNG plots")
     checkpoint_interval: float | None = rule(None, gt=0, unit="s", doc="checkpoint cadence")
     profile_times: tuple[float, ...] = rule(factory=tuple, doc="times of free-surface profiles")
@@ -485,8 +488,7 @@ def _check_consistency(s: Scene, errors: list[str]) -> None:
         errors.append("initial.h1: a layered column needs h1 > 0 or h2 > 0 (fractions of h0)")
     if ini.split_fraction is not None and len(s.species) != 1:
         errors.append(
-            "initial.split_fraction: splits a monodisperse scene; it has"
-            f" {len(s.species)} species"
+            f"initial.split_fraction: splits a monodisperse scene; it has {len(s.species)} species"
         )
     if s.geometry.mesh != "unstructured" and s.geometry.refine != 1.0:
         errors.append(
@@ -537,8 +539,11 @@ def _toml_value(v: Any) -> str:
 def _dump_toml(data: Mapping[str, Any], prefix: str = "") -> str:
     lines, tables = [], []
     for k, v in data.items():
-        if isinstance(v, dict) and v and all(not isinstance(x, dict) for x in v.values()) and (
-            k == "petsc_options"
+        if (
+            isinstance(v, dict)
+            and v
+            and all(not isinstance(x, dict) for x in v.values())
+            and (k == "petsc_options")
         ):
             lines.append(f"{k} = {_toml_value(v)}")
         elif isinstance(v, dict):
