@@ -91,7 +91,7 @@ def write_collapse_state(
 
     The state (``femgran/templates/collapse.pvsm.template``, built once with pvpython by
     ``build_collapse_pvsm.py`` beside it) shows c of the cells over the fixed range 0..c*,
-    arrows of u_solid (length |u| × H/6 s, H the channel's height), the time, and the channel
+    arrows of u_solid (length |u| × H/20 s, H the channel's height), the time, and the channel
     ``bounds`` = (x_min, x_max, y_min, y_max) in a 2-D parallel projection. The series is
     named by its absolute path; for a moved folder load the state with ParaView's "Search
     files under specified directory" (pvpython: ``LoadState(path, data_directory=folder)``).
@@ -117,7 +117,7 @@ def write_collapse_state(
         cx=f"{x0 + width / 2:.12g}",
         cy=f"{y0 + height / 2 - 0.12 * height:.12g}",
         scale=f"{scale:.12g}",
-        arrow_scale=f"{height / 6:.12g}",
+        arrow_scale=f"{height / 20:.12g}",
     )
     path = Path(path)
     path.write_text(Template(text).substitute(values))
