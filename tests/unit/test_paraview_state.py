@@ -191,18 +191,23 @@ def pvpython() -> list[str]:
             "xvfb-run is not installed (apt-get install xvfb): Debian's pvpython renders"
             " through X only"
         )
-    return ["xvfb-run", "-a", "pvpython"]
+    return ["xvfb-run", "-a", "-s", "-screen 0 1920x1080x24", "pvpython"]
 
 
 def render(tmp_path: Path, state: Path, png: Path, *data_directory: Path) -> dict:
     script = tmp_path / "render.py"
     script.write_text(RENDER)
-    done = subprocess.run(
-        pvpython() + [str(script), str(state), str(png), *map(str, data_directory)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    for _ in range(3):
+        done = subprocess.run(
+            pvpython() + [str(script), str(state), str(png), *map(str, data_directory)],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        # a virtual X server that did not come up (seen 1 in 10 runs on this machine, while
+        # other jobs start theirs) is no fault of the state: try again
+        if "vtkXOpenGLRenderWindow::CreateAWindow" not in done.stderr:
+            break
     line = [ln for ln in done.stdout.splitlines() if ln.startswith("JSON")]
     assert done.returncode == 0 and line, done.stdout[-2000:] + done.stderr[-2000:]
     return json.loads(line[-1][4:])
