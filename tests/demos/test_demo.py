@@ -193,7 +193,7 @@ def test_demo_on_two_ranks(tmp_path, demo):
 
 @pytest.mark.parametrize(
     ("backend_args", "backend", "series"),
-    [([], "fem", "fields.bp"), (["--backend", "fv"], "fv", "fields.pvd")],
+    [([], "fem", "fields.bp"), (["--backend", "fv"], "fv", "fields")],
     ids=["default-fem", "fv"],
 )
 def test_demo_runs_the_collapse_after_the_initial_state(tmp_path, backend_args, backend, series):
@@ -218,7 +218,8 @@ def test_demo_runs_the_collapse_after_the_initial_state(tmp_path, backend_args, 
     assert summary["t_end"] == pytest.approx(0.3)
     assert summary["x_front_final"] > X0  # the column has begun to spread
     assert abs(summary["mass_drift_rel"]) < 1e-12
-    for name in ("timeseries.csv", series, "front.png", "deposit.png", "state.png"):
+    for name in ("timeseries.csv", series, "fields.pvd", "collapse.pvsm", "front.png",
+                 "deposit.png", "state.png"):
         assert (run_dir / name).exists(), name
     assert f"wrote {run_dir}" in printed.getvalue()
 
