@@ -477,7 +477,7 @@ class MixtureFluid(FluidPhase):
         x, lower, upper = x.ravel(), lower.ravel(), upper.ravel()
         # the tolerance is on the volume rates themselves; the rows of a species were scaled
         # by 1/Xβ, which for a species of share Xβ << 1 asks 1/Xβ times more (the FV's
-        # _physical_kkt): a VI stopped above it is judged on the unscaled rows
+        # lcp.physical_kkt): a VI stopped above it is judged on the unscaled rows
         weights = np.ones((nq, nb))
         for a in range(n):
             weights[:, a + 1] = s.scale.x.array[:nq] / s._row_scale[a].x.array[:nq]
@@ -540,7 +540,7 @@ class MixtureFluid(FluidPhase):
     def _refine(self, x, lower, upper) -> None:
         """One step of iterative refinement on the free set of ``x`` (in place; MUMPS LU).
 
-        The FV's :func:`femgran.fv.species_fluid._physical_kkt`: the active set is kept and
+        The FV's :func:`femgran.fv.lcp.physical_kkt`: the active set is kept and
         J_ff δ = −F_f removes what the VI's Newton steps left (reduced systems of condition
         4e9 on A2.4 in water, where the reduced-space VI stalls at 3e-5).
         """

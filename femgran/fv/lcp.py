@@ -14,6 +14,7 @@ cause false failures). Each iteration is one sparse solve on the free (inactive)
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,7 +22,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["BoxQPResult", "solve_box_qp"]
+__all__ = ["BoxQPResult", "physical_kkt", "solve_box_qp"]
 
 
 @dataclass
@@ -164,3 +165,23 @@ def _kkt_error(x, grad, lower, upper, diag, scale) -> float:
     viol_grad = np.where(at_lo, np.maximum(-g, 0), np.where(at_up, np.maximum(g, 0), np.abs(g)))
     viol_grad = np.where(at_lo & at_up, 0.0, viol_grad)  # lower == upper: x is fixed
     return float(np.max(viol_bounds + viol_grad) / scale)
+
+
+def physical_kkt(A, b, lower, upper, res, scale, tol):
+    """The KKT test of a row-scaled problem on its unscaled rows, after one refinement step.
+
+    The active set of ``res`` is kept; one step of iterative refinement on its free set
+    (a fresh factorisation) removes the round-off of the first solve, and the complementarity
+    is then checked on the rows divided by their ``scale``.
+    Used by the species' packing rows, scaled by 1/Xα (:mod:`femgran.fv.species`,
+    :mod:`femgran.fv.species_fluid`): for a species of share Xα << 1 the scaled test asks
+    1/Xα times more than the tolerance on the volume rates themselves.
+    """
+    x = res.x.copy()
+    free = (x > lower) & (x < upper)
+    if free.any():
+        r = -(A @ x + b)[free]
+        x[free] += spla.splu(A[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A").solve(r)
+    grad = A @ x + b
+    err = _kkt_error(x, grad / scale, lower, upper, np.ones_like(x), 1.0)
+    return dataclasses.replace(res, x=x, grad=grad, converged=bool(err <= tol), kkt_error=err)

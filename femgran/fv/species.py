@@ -58,7 +58,7 @@ from femgran.closures.packing import (
 )
 from femgran.fv.grid import Grid
 from femgran.fv.interspecies import joint_friction, pair_bounds, pair_tangents
-from femgran.fv.lcp import solve_box_qp
+from femgran.fv.lcp import physical_kkt, solve_box_qp
 from femgran.fv.solver import (
     BOUNDS_TOL,
     EMPTY,
@@ -597,9 +597,14 @@ class FVMixture(FVSolver):
         if not cand.any():
             return p.reshape(pk.shape), 0
         Lc = L[cand][:, cand]
-        res = solve_box_qp(Lc, q[cand], np.zeros(cand.sum()), np.full(cand.sum(), np.inf),
-                           x0=pk.ravel()[cand], grad_tol=PACKING_TOL * vol / dt,
+        lower, upper = np.zeros(cand.sum()), np.full(cand.sum(), np.inf)
+        tol = PACKING_TOL * vol / dt
+        res = solve_box_qp(Lc, q[cand], lower, upper, x0=pk.ravel()[cand], grad_tol=tol,
                            cache=self._lcp_cache, max_iterations=100)
+        if not res.converged:
+            # the tolerance is on the volume rates themselves; the row of a species of share
+            # Xα << 1 (scaled by 1/Xα) asks 1/Xα times more (as the moving-fluid step)
+            res = physical_kkt(Lc, q[cand], lower, upper, res, scale[cand], tol)
         if not res.converged:
             raise SolverDiverged(
                 f"packing complementarity of the species did not converge (KKT error"

@@ -57,7 +57,7 @@ from femgran.fv.fluid import (
     _bicgstab,
     _islands,
 )
-from femgran.fv.lcp import solve_box_qp
+from femgran.fv.lcp import physical_kkt, solve_box_qp
 
 __all__ = ["MixtureFluid", "FREE_LOAD_ITERATIONS"]
 
@@ -475,7 +475,7 @@ class MixtureFluid(FluidPhase):
         if not res.converged:
             # the tolerance is on the volume rates themselves; the rows of a species were
             # scaled by 1/Xβ, which for a species of share Xβ << 1 asks 1/Xβ times more
-            res = _physical_kkt(sub, qq[rows], lower, upper, res, scale[rows], tol)
+            res = physical_kkt(sub, qq[rows], lower, upper, res, scale[rows], tol)
         if not res.converged:
             raise SolverDiverged(
                 f"fluid and species pressures did not converge (KKT error {res.kkt_error:.2e})",
@@ -543,27 +543,6 @@ class _Coupling:
         g = np.stack([x.ravel() for x in grads], axis=1)  # (F, N+1)
         r = np.einsum("fkj,fj->kf", self.R, g)
         return [ri.reshape(self.shape) for ri in r]
-
-
-def _physical_kkt(A, b, lower, upper, res, scale, tol):
-    """The KKT test of a row-scaled problem on its unscaled rows, after one refinement step.
-
-    The active set of ``res`` is kept; one step of iterative refinement on its free set
-    (a fresh factorisation) removes the round-off of the first solve, and the complementarity
-    is then checked on the rows divided by their ``scale``.
-    """
-    import dataclasses
-
-    from femgran.fv.lcp import _kkt_error
-
-    x = res.x.copy()
-    free = (x > lower) & (x < upper)
-    if free.any():
-        r = -(A @ x + b)[free]
-        x[free] += spla.splu(A[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A").solve(r)
-    grad = A @ x + b
-    err = _kkt_error(x, grad / scale, lower, upper, np.ones_like(x), 1.0)
-    return dataclasses.replace(res, x=x, grad=grad, converged=bool(err <= tol), kkt_error=err)
 
 
 def _corrected(gr, fu, fv, hat, p0, ps):
