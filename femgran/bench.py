@@ -73,8 +73,9 @@ __all__ = [
 
 #: Method of the FV reference that every run is also compared with.
 FV_REFERENCE = "fv projection"
-#: Sub-step timings reported per step, in this order (other keys go to ``ms_other``).
-PHASES = ("predictor", "friction", "pressure", "transport", "checks")
+#: Sub-step timings reported per step, in this order (other keys go to ``ms_other``); "rejected"
+#: is the work of the attempts that a Courant halving redid as two half steps.
+PHASES = ("predictor", "friction", "pressure", "turbulence", "transport", "checks", "rejected")
 #: Overrides every campaign applies before the user's ``--set``: no field files or PNGs per
 #: run (the campaign's charts are the output), and a fixed end time so runs compare at one t.
 CAMPAIGN_DEFAULTS = ("output.paraview=false", "output.png=false", "time.stop_at_rest=false")
@@ -605,7 +606,7 @@ def analyse(records: list[dict[str, Any]], campaign: str = "") -> list[dict[str,
             for p in PHASES:
                 row[f"ms_{p}"] = 1e3 * phases.get(p, 0.0) / steps
             # the rest of the wall time: solver set-up (mesh, forms, JIT), diagnostics, output
-            # and any sub-step not in PHASES (e.g. the FV fluid's)
+            # and any sub-step not in PHASES
             row["ms_other"] = 1e3 * (sm["wall_time_s"] - sum(phases.get(p, 0.0) for p in PHASES)
                                      ) / steps
             row["setup_and_io_s"] = sm["wall_time_s"] - loop
@@ -919,7 +920,7 @@ def chart_speed(rows: list[dict], path: Path) -> dict[str, Any]:
     """Time per step split by sub-step, one stacked bar per run."""
     plt = _plt()
     done = [r for r in rows if _num(r["ms_per_step"])]
-    labels = [f"{r['method']}\n{r['ranks']} rank(s)" for r in done]
+    labels = [f"{r['method'].replace(' (', chr(10) + '(')}\n{r['ranks']} rank(s)" for r in done]
     fig, ax = plt.subplots(figsize=(max(5, 2.2 * len(done)), 4.5))
     bottom = np.zeros(len(done))
     for p in (*PHASES, "other"):

@@ -934,9 +934,11 @@ class FEMSolver:
     def _advance(self, dt: float, level: int) -> StepInfo:
         self._set_dt(dt)
         state = self._save()
+        t0 = time.perf_counter()
         try:
             return self._single_step()
         except (_CourantExceeded, SubSolveFailed) as exc:
+            rejected = time.perf_counter() - t0  # the attempt's work, redone as two halves
             if level >= self.scene.numerics.fem.max_halvings:
                 if isinstance(exc, SubSolveFailed):
                     raise SolverDiverged(f"{exc.detail}, even at Δt/{2**level}", exc.t,
@@ -949,7 +951,9 @@ class FEMSolver:
             n = self.n
             second = self._advance(0.5 * dt, level + 1)
             self.n = n  # one step of the caller's Δt
-            return first.then(second)
+            info = first.then(second)
+            info.timings["rejected"] = info.timings.get("rejected", 0.0) + rejected
+            return info
 
     def _set_dt(self, dt: float) -> None:
         """Δt of the next (sub)step, in the solver and in its compiled forms."""

@@ -353,11 +353,13 @@ class FVSolver:
     def _advance(self, dt: float, level: int) -> StepInfo:
         state = self._save()
         fluid_state = self.fluid.save() if self.fluid is not None else None
+        t0 = time.perf_counter()
         try:
             if self.fluid is not None:
                 return self.fluid.step(self, dt)
             return self._step(dt)
         except _CourantExceeded as exc:
+            rejected = time.perf_counter() - t0  # the attempt's work, redone as two halves
             if level >= self.num.max_halvings:
                 raise SolverDiverged(
                     f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
@@ -369,7 +371,9 @@ class FVSolver:
             n = self.n
             second = self._advance(0.5 * dt, level + 1)
             self.n = n  # one step of the caller's Δt
-            return first.then(second)
+            info = first.then(second)
+            info.timings["rejected"] = info.timings.get("rejected", 0.0) + rejected
+            return info
 
     def _step(self, dt: float) -> StepInfo:
         gr, num = self.grid, self.num

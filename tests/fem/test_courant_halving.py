@@ -35,8 +35,11 @@ def test_a_step_beyond_the_transport_limit_is_halved_not_failed(runs):
     assert s["substeps"] > 2 * s["steps"]  # halved, some steps more than once
     assert s["mass_drift_rel"] < 1e-12
     assert s["c_overshoot_max"] < 1e-6
+    # the attempts redone as halves cost time of their own, charged as "rejected"
+    assert s["wall_time_per_phase_s"]["rejected"] > 0
     fine = runs[0.0025].summary
     assert fine["substeps"] == fine["steps"] == 120  # within the limit nothing is halved
+    assert "rejected" not in fine["wall_time_per_phase_s"]
 
 
 def test_the_halved_run_follows_the_small_step_front(runs):
