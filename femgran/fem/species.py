@@ -91,6 +91,7 @@ from femgran.fv.solver import (
     SolverDiverged,
     StepInfo,
 )
+from femgran.fv.species import held_out, kept
 from femgran.initial import effective_species, initial_fractions
 from femgran.meshing import channel_spec, structured_counts
 from femgran.scene import Scene
@@ -404,6 +405,11 @@ class FEMMixture(FEMSolver):
         c0 = 1.0 - total  # void fraction at the facets
         U0 = []
         masses = self._species_masses(cbar)
+        # facets that keep each species' velocity at the transport (kept), and those where it is
+        # a trace in a dense mixture (held out): there its velocity is zero and takes no
+        # pressure correction (the FV's rules)
+        live = [kept(cbar[a], total, self.c_star) for a in range(n)]
+        move = [~held_out(cbar[a], total, self.c_star) for a in range(n)]
         for a, par in enumerate(self._params):
             mass = masses[a]
             U = self.us[a].x.array
@@ -411,8 +417,8 @@ class FEMMixture(FEMSolver):
             self.g_centre.interpolate(self.G)
             self.g_vertex.x.array[:] = self._assemble(self.f_g_vertex) / self._lumped_p1
             self._predict(mass, U, self._gravity[a])
-            U0.append(self.u_hat.x.array.copy())
-            d = self.inner * dt / mass
+            U0.append(np.where(move[a], self.u_hat.x.array, 0.0))
+            d = np.where(move[a], self.inner * dt / mass, 0.0)
             self._k_own[a].x.array[:] = d * c0
             self._k_cross[a].x.array[:] = d * cbar[a]
         t1 = time.perf_counter()
@@ -438,7 +444,7 @@ class FEMMixture(FEMSolver):
             if self.joint is not None:  # own shear and interaction of all species (2.38)
                 tf = time.perf_counter()
                 lams, mus, its = self._joint_friction(U0, pk, bt_total, p_load, half_weight,
-                                                      c_old, lams, mus)
+                                                      c_old, lams, mus, move)
                 info.friction_iterations += its
                 tim["friction"] += time.perf_counter() - tf
             for a in range(n if self.joint is None else 0):
@@ -458,7 +464,8 @@ class FEMMixture(FEMSolver):
                             f" {res.iterations} SNES VI iterations (reason {res.reason})",
                             self.t, self.n, f"friction[{self.species[a].name}]")
                     self._u_fric.x.scatter_forward()
-                    us = self._u_fric.x.array - gp
+                    # a friction impulse moves no facet that holds the species out (reset)
+                    us = np.where(move[a], self._u_fric.x.array, 0.0) - gp
                     info.friction_iterations += res.iterations
                     tim["friction"] += time.perf_counter() - tf
                 self._uhats[a].x.array[:] = us
@@ -482,10 +489,8 @@ class FEMMixture(FEMSolver):
         # (viii) donor-cell transport of every species with its corrected velocities
         old = ([c.x.array.copy() for c in self.cs], [u.x.array.copy() for u in self.us],
                self.p_species.x.array.copy(), self._sides)
-        live = 0.5 * sum(s0 + s1 for s0, s1 in sides) > EMPTY * self.c_star
         for a in range(n):
-            keep = live & (cbar[a] > ABSENT * self.c_star)
-            self.us[a].x.array[:] = np.where(keep, uk[a], 0.0)
+            self.us[a].x.array[:] = np.where(live[a], uk[a], 0.0)
         for a in range(n):
             self._courant(self.us[a].x.array, old[0][a])
         for a in range(n):
@@ -534,11 +539,12 @@ class FEMMixture(FEMSolver):
         """Pressure correction of species a, Dα (c0 Bᵀpα + c̄α BᵀP) (2.38), local array."""
         return self._k_own[a].x.array * bt_own + self._k_cross[a].x.array * bt_total
 
-    def _joint_friction(self, U0, pk, bt_total, p_load, half_weight, c_old, lams, mus):
+    def _joint_friction(self, U0, pk, bt_total, p_load, half_weight, c_old, lams, mus, move):
         """Own shear and interaction impulses of all species (:mod:`femgran.fem.interspecies`).
 
-        Sets the predicted velocities of the packing VI (``_uhats``) and returns the own and
-        the pair impulses and the VI iterations.
+        Sets the predicted velocities of the packing VI (``_uhats``; zero on the facets that
+        hold a species out, ``move`` false) and returns the own and the pair impulses and the VI
+        iterations.
         """
         n, nv, dt = self.n_species, self._nv, self.dt
         gps = [self._response(a, self._bt(pk[:, a]), bt_total) for a in range(n)]
@@ -552,7 +558,7 @@ class FEMMixture(FEMSolver):
         for a in range(n):
             w.array[:nv] = vel[a] + changes[a]
             w.scatter_forward()
-            self._uhats[a].x.array[:] = w.array - gps[a]
+            self._uhats[a].x.array[:] = np.where(move[a], w.array, 0.0) - gps[a]
         return lams, mus, its
 
     def _friction_checked(self, res: VIResult, what: str) -> None:

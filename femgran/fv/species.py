@@ -79,7 +79,7 @@ from femgran.fv.solver import (
 from femgran.initial import effective_species, initial_fractions
 from femgran.scene import Scene
 
-__all__ = ["FVMixture", "species_limits"]
+__all__ = ["FVMixture", "carried", "held_out", "kept", "species_limits"]
 
 #: A species' content at a face below this (relative to c) counts as absent there.
 ABSENT = 1.0e-12
@@ -94,6 +94,12 @@ FLOOR_SHARE = 1.0e-2
 #: and reached 1.3e4 m/s (A1.6 in k–ε air, a = 3, 2 cm: diverged at 0.38 s, outflow Courant
 #: number 15.7 at Δt/64). Identical species of shares >= 1 % are never traces (split invariance).
 TRACE_SHARE = 1.0e-2
+#: The dry step holds a trace out (:func:`held_out`) only where the mixture exceeds this (× c*):
+#: the packing pressures that drive a trace's floor mass act in dense cells. Held out also at
+#: the dilute fronts (Σ cα ~ 1e-3, B1.1), the fines there were released at zero velocity into
+#: cells where their arrival share was zero, and the LCP's residual (1e-13 m/s) set their inflow:
+#: FEM and FV differed by 22 % in these traces and the FEM–FV agreement tests failed.
+DENSE = 0.1
 
 
 def carried(c_face, total_face, c_ref: float):
@@ -107,6 +113,34 @@ def carried(c_face, total_face, c_ref: float):
     share = c_face / np.where(total_face > 0, total_face, 1.0)
     trace = (c_face <= EMPTY * c_ref) & (share < TRACE_SHARE)
     return (total_face > EMPTY * c_ref) & (c_face > ABSENT * c_ref) & ~trace
+
+
+def held_out(c_face, total_face, c_ref: float):
+    """Faces where a species is present in a dense mixture, but only as a trace there.
+
+    There the dry step gives the species no velocity and no pressure correction (its floor
+    mass would otherwise take the packing pressures' gradients). Elsewhere the species keeps
+    the scheme's treatment without traces, its velocity reset only at the transport where the
+    mixture is empty or the species absent: split species remain the monodisperse scheme, and
+    a species entering the dilute front of another (no packing pressure there) is not stopped
+    and released, which would leave its velocity to the LCP's residual in the cell it enters
+    (its arrival share, from the iterate, zero).
+
+    Args: as :func:`carried`.
+    """
+    present = (total_face > DENSE * c_ref) & (c_face > ABSENT * c_ref)
+    return present & ~carried(c_face, total_face, c_ref)
+
+
+def kept(c_face, total_face, c_ref: float):
+    """Faces where the transport keeps a species' velocity.
+
+    The mixture is not empty, the species not absent and not held out (:func:`held_out`).
+
+    Args: as :func:`carried`.
+    """
+    return ((total_face > EMPTY * c_ref) & (c_face > ABSENT * c_ref)
+            & ~held_out(c_face, total_face, c_ref))
 
 
 def species_limits(cs: np.ndarray, diameters, loose_packing: float, sigma: float):
@@ -342,6 +376,12 @@ class FVMixture(FVSolver):
         share_u = cu / np.where(cu.sum(0) > 0, cu.sum(0), 1.0)
         share_v = cv / np.where(cv.sum(0) > 0, cv.sum(0), 1.0)
         c0u, c0v = 1.0 - cu.sum(0), 1.0 - cv.sum(0)  # void (fluid) fraction at the faces
+        # faces that keep each species' velocity at the transport (kept), and those where it is
+        # a trace in a dense mixture (held out): there its velocity is zero and takes no
+        # pressure correction (as species_fluid)
+        live_u, live_v = kept(cu, cu.sum(0), self.c_star), kept(cv, cv.sum(0), self.c_star)
+        move_u = ~held_out(cu, cu.sum(0), self.c_star)
+        move_v = ~held_out(cv, cv.sum(0), self.c_star)
         m_u, m_v, du, dv, fluxes, fric = [], [], [], [], [], []
         for a, p in enumerate(self._params):
             floor = MASS_FLOOR * p["gamma"] * self.c_star
@@ -351,8 +391,8 @@ class FVMixture(FVSolver):
             fv = floor * np.maximum(share_v[a], FLOOR_SHARE)
             m_u.append(np.maximum(p["gamma"] * cu[a], fu) * vol)
             m_v.append(np.maximum(p["gamma"] * cv[a], fv) * vol)
-            du.append(vol * dt / m_u[a])
-            dv.append(vol * dt / m_v[a])
+            du.append(np.where(move_u[a], vol * dt / m_u[a], 0.0))
+            dv.append(np.where(move_v[a], vol * dt / m_v[a], 0.0))
             with self._species(a, cs_old[a]):
                 fluxes.append(self._mass_fluxes(cs_old[a], self.us[a, 1:-1, :],
                                                 self.vs[a, :, 1:-1]))
@@ -379,7 +419,7 @@ class FVMixture(FVSolver):
                     with self._species(a, cs_old[a]):
                         u0, v0, _, _ = self._predict(m_u[a], m_v[a], u_old[a], v_old[a],
                                                      uk[a], vk[a], fluxes[a], p_load[a])
-                    pred.append((u0, v0))
+                    pred.append((np.where(move_u[a], u0, 0.0), np.where(move_v[a], v0, 0.0)))
             t1 = time.perf_counter()
             tim["predictor"] = tim.get("predictor", 0.0) + t1 - t0
             P = pk.sum(0)
@@ -388,6 +428,8 @@ class FVMixture(FVSolver):
                 us_, vs_, lam_joint, its = self._joint_friction(
                     pred, pk, P, du, dv, c0u, c0v, cu, cv, m_u, m_v, p_load, p_pair, cs_old,
                     lam_joint)
+                us_ = [np.where(move_u[a], u, 0.0) for a, u in enumerate(us_)]
+                vs_ = [np.where(move_v[a], v, 0.0) for a, v in enumerate(vs_)]
                 info.friction_iterations += its
             for a in range(n if not joint else 0):
                 gpu, gpv = self._pressure_response(a, pk[a], P, du[a], dv[a], c0u, c0v, cu, cv)
@@ -403,7 +445,9 @@ class FVMixture(FVSolver):
                             u0 - gpu, fric[a][0], gr.links_u(), p_load[a], lam_u)
                         vs_a, lam_v, it_v = self._project_friction(
                             v0 - gpv, fric[a][1], gr.links_v(), p_load[a], lam_v)
-                    us_a, vs_a = us_a + gpu, vs_a + gpv
+                    # a friction impulse moves no face that holds the species out (reset)
+                    us_a = np.where(move_u[a], us_a, 0.0) + gpu
+                    vs_a = np.where(move_v[a], vs_a, 0.0) + gpv
                     lams[a] = (lam_u, lam_v)
                     info.friction_iterations += it_u + it_v
                 us_.append(us_a)
@@ -442,15 +486,12 @@ class FVMixture(FVSolver):
             info.converged = False
         # (viii) donor-cell transport of every species with its own corrected velocities
         t3 = time.perf_counter()
-        total_u, total_v = cu.sum(0), cv.sum(0)
         cs_new = np.empty_like(cs_old)
         for a in range(n):
-            # faces without material carry no momentum: reset where the mixture is empty (the
-            # monodisperse rule, shared by identical species) or the species is absent
-            uk[a] = np.where((total_u > EMPTY * self.c_star) & (cu[a] > ABSENT * self.c_star),
-                             uk[a], 0.0)
-            vk[a] = np.where((total_v > EMPTY * self.c_star) & (cv[a] > ABSENT * self.c_star),
-                             vk[a], 0.0)
+            # faces that do not keep the species carry no momentum of it: the mixture is empty
+            # (the monodisperse rule, shared by identical species), the species absent or held out
+            uk[a] = np.where(live_u[a], uk[a], 0.0)
+            vk[a] = np.where(live_v[a], vk[a], 0.0)
             flux_u = uk[a] * gr.upwind_u(cs_old[a], uk[a])
             flux_v = vk[a] * gr.upwind_v(cs_old[a], vk[a])
             courant = np.where(cs_old[a] > 0, _outflow_courant(gr, uk[a], vk[a], dt), 0.0)

@@ -226,3 +226,41 @@ def test_kinetic_sieving_lets_the_fines_fall_through_held_large_grains(sigma):
     else:
         np.testing.assert_allclose(v_small, -9.81 * sol.t, rtol=1e-6)
         np.testing.assert_allclose(v_large, -9.81 * sol.t, rtol=1e-6)
+
+
+def test_a_dry_trace_of_large_grains_in_packed_fines_carries_no_momentum():
+    """The dry twin of A1.6's trace (``tests/fv/test_fv_species_fluid.py``), the cause of dry
+    A1.4's divergence (a = 6, 1 cm: outflow Courant number 4.47 of the fines at Δt/64,
+    t = 0.645 s, a trace of fines (1.6e-9) in a large-grain cell at the surface): 3 mm grains packed
+    on top of packed 0.2 mm fines, dry, with a trace c2 = 1e-11 of large grains crept into the
+    fines below them, where kinetic sieving gives the large species a packing pressure.
+
+    Before the trace rule entered the dry step (:func:`femgran.fv.species.held_out`: where the
+    mixture is dense and the species a trace, its faces take neither a velocity nor a pressure
+    correction) the barrier's gradient drove the trace's floor mass out of its cell: measured,
+    outflow Courant number 26.6 > 1 even at Δt/64 in the second step, cell (4, 3). Measured
+    with the rule over 4 steps (Δt = 2.5 ms, 2 cm cells): the barrier 2.1 kPa, the trace held
+    (1.08e-11: it only receives, through the face it shares with the packed large grains), the
+    large grains' fastest face 1.12 m/s (Courant number 0.14: the dilute large grains, 1.4e-4,
+    at the fines' edge, not a trace), the mixture's 0.16 m/s, every species' mass to round-off.
+    """
+    s = scenes.get("A1.4", ["physics.fluid=none", "initial.aspect_ratio=2", "initial.x0=0.1",
+                            "geometry.length=0.2", "numerics.fv.dx=0.02"])
+    sol = FVSolver(s)
+    assert isinstance(sol, FVMixture) and sol.fluid is None
+    cs = np.zeros_like(sol.cs)
+    cs[0, :5, :5] = 0.6  # fines packed at the base of a 0.1 m wide column
+    cs[1, :5, 5:10] = 0.6  # large grains packed on top of them
+    cs[1, 2, 4] = 1e-11  # the trace, in the fines' top row
+    sol.cs = cs
+    sol._sync()
+    sol.masses0 = sol.masses()
+    sol.mass0 = sum(sol.masses0)
+    for _ in range(4):  # 0.01 s
+        sol.step()
+    assert sol.ps[1][2, 4] > 1e3  # the barrier at the trace
+    assert 1e-11 <= sol.cs[1][2, 4] < 1.2e-11  # held, not driven out
+    assert max(np.abs(sol.us[1]).max(), np.abs(sol.vs[1]).max()) < 2.0
+    assert sol.max_speed() < 0.5
+    for m, m0 in zip(sol.masses(), sol.masses0):
+        assert abs(m / m0 - 1) < 1e-12
