@@ -209,6 +209,9 @@ def test_deposit_layering_of_a_sieving_binary_is_the_fv_one():
     in one of the 15 deposit columns (0.0063 against 0.0053 m, a difference of 1.3e-3 m) and
     the segregation index by 1.7e-4 (final −0.0035). The corner pressure differs by 0.62 kPa
     (not asserted: the held species' split of the packed bed's pressure). Tolerances ~2-10x.
+    Since the dry trace rule (:func:`femgran.fv.species.held_out`): to 0.3 s front 1.1e-6 m,
+    segregation index 2.8e-6, top layer 1.2e-13 m; to 0.6 s front 9.5e-4 m, top layer
+    2.35e-3 m, segregation index 7.7e-5, corner pressure 0.67 kPa.
     """
     s = scenes.get("A1.4", BINARY[1:] + [
         "physics.fluid=buoyancy", "initial.aspect_ratio=2", "initial.x0=0.1",
