@@ -95,10 +95,11 @@ FLOOR_SHARE = 1.0e-2
 #: number 15.7 at Δt/64). Identical species of shares >= 1 % are never traces (split invariance).
 TRACE_SHARE = 1.0e-2
 #: The dry step holds a trace out (:func:`held_out`) only where the mixture exceeds this (× c*):
-#: the packing pressures that drive a trace's floor mass act in dense cells. Held out also at
-#: the dilute fronts (Σ cα ~ 1e-3, B1.1), the fines there were released at zero velocity into
-#: cells where their arrival share was zero, and the LCP's residual (1e-13 m/s) set their inflow:
-#: FEM and FV differed by 22 % in these traces and the FEM–FV agreement tests failed.
+#: the packing pressures that drive a trace's floor mass act in dense cells. When traces were
+#: held out at the dilute fronts too (Σ cα ~ 1e-3, B1.1), the fines there were released at zero
+#: velocity into cells where their arrival share was zero, the LCP's residual (1e-13 m/s) set
+#: their inflow, FEM and FV differed by 22 % in these traces and the FEM–FV agreement tests
+#: failed. 0.1 is a chosen value (not scanned).
 DENSE = 0.1
 
 
