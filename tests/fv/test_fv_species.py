@@ -8,6 +8,7 @@ segregates a binary column only with σ > 0.
 
 import numpy as np
 import pytest
+from _traces import trace_in_packed_fines
 
 from femgran import scenes
 from femgran.diagnostics import segregation_index, species_centres, top_layer_thickness
@@ -244,20 +245,8 @@ def test_a_dry_trace_of_large_grains_in_packed_fines_carries_no_momentum():
     large grains' fastest face 1.12 m/s (Courant number 0.14: the dilute large grains, 1.4e-4,
     at the fines' edge, not a trace), the mixture's 0.16 m/s, every species' mass to round-off.
     """
-    s = scenes.get("A1.4", ["physics.fluid=none", "initial.aspect_ratio=2", "initial.x0=0.1",
-                            "geometry.length=0.2", "numerics.fv.dx=0.02"])
-    sol = FVSolver(s)
+    sol = trace_in_packed_fines(["physics.fluid=none"])  # 4 steps, 0.01 s
     assert isinstance(sol, FVMixture) and sol.fluid is None
-    cs = np.zeros_like(sol.cs)
-    cs[0, :5, :5] = 0.6  # fines packed at the base of a 0.1 m wide column
-    cs[1, :5, 5:10] = 0.6  # large grains packed on top of them
-    cs[1, 2, 4] = 1e-11  # the trace, in the fines' top row
-    sol.cs = cs
-    sol._sync()
-    sol.masses0 = sol.masses()
-    sol.mass0 = sum(sol.masses0)
-    for _ in range(4):  # 0.01 s
-        sol.step()
     assert sol.ps[1][2, 4] > 1e3  # the barrier at the trace
     assert 1e-11 <= sol.cs[1][2, 4] < 1.2e-11  # held, not driven out
     assert max(np.abs(sol.us[1]).max(), np.abs(sol.vs[1]).max()) < 2.0

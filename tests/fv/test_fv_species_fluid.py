@@ -8,6 +8,7 @@ under water; conservation of every species and of the mixture volume.
 
 import numpy as np
 import pytest
+from _traces import trace_in_packed_fines
 from scipy.optimize import brentq
 
 from femgran import scenes
@@ -186,20 +187,8 @@ def test_a_trace_of_large_grains_in_packed_fines_carries_no_momentum():
     start does not converge in every step, with or without the trace.) Repeat by hand with the
     state below and ``FVSolver.step``.
     """
-    s = scenes.get("A1.4", ["initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.2",
-                            "numerics.fv.dx=0.02"])
-    sol = FVSolver(s)
+    sol = trace_in_packed_fines([])  # 4 steps, 0.01 s
     assert isinstance(sol.fluid, MixtureFluid) and sol.fluid.turbulence is not None
-    cs = np.zeros_like(sol.cs)
-    cs[0, :5, :5] = 0.6  # fines packed at the base of a 0.1 m wide column
-    cs[1, :5, 5:10] = 0.6  # large grains packed on top of them
-    cs[1, 2, 4] = 1e-11  # the trace, in the fines' top row
-    sol.cs = cs
-    sol._sync()
-    sol.masses0 = sol.masses()
-    sol.mass0 = sum(sol.masses0)
-    for _ in range(4):  # 0.01 s
-        sol.step()
     assert sol.ps[1][2, 4] > 1e3  # the barrier at the trace: measured 3.5 kPa
     assert max(np.abs(sol.us[1]).max(), np.abs(sol.vs[1]).max()) < 0.2  # measured 0.076 m/s
     assert sol.max_speed() < 1.0  # measured 0.20 m/s
