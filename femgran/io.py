@@ -13,7 +13,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["write_fields_xdmf", "write_fields_vtx", "write_collapse_state", "cell_field_png"]
+__all__ = ["write_fields_xdmf", "write_fields_vtx", "write_pvd", "write_collapse_state",
+           "cell_field_png"]
 
 _LINEAR_VTK = {69: 5, 70: 9}  # VTK_LAGRANGE_TRIANGLE -> VTK_TRIANGLE, _QUADRILATERAL -> VTK_QUAD
 
@@ -77,6 +78,16 @@ def write_fields_vtx(path: Path, mesh, functions: Sequence, t: float = 0.0) -> P
     path = Path(path)
     with VTXWriter(mesh.comm, str(path), list(functions), engine="BP4") as vtx:
         vtx.write(t)
+    return path
+
+
+def write_pvd(path: Path, entries: Sequence[tuple[float, str]]) -> Path:
+    """Write a ParaView ``.pvd`` collection of ``(time, file relative to it)`` (serial)."""
+    lines = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1">', "  <Collection>"]
+    lines += [f'    <DataSet timestep="{t:.12g}" part="0" file="{f}"/>' for t, f in entries]
+    lines += ["  </Collection>", "</VTKFile>", ""]
+    path = Path(path)
+    path.write_text("\n".join(lines))
     return path
 
 

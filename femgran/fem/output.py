@@ -25,7 +25,7 @@ from dolfinx import fem
 from dolfinx.io import VTKFile, VTXWriter
 from mpi4py import MPI
 
-from femgran.io import COLLAPSE_STATE, write_collapse_state
+from femgran.io import COLLAPSE_STATE, write_collapse_state, write_pvd
 
 __all__ = ["FEMParaView"]
 
@@ -67,8 +67,8 @@ class FEMParaView:
             for f, op, sign in ((np.min, MPI.MIN, 1), (np.max, MPI.MAX, -1))
         ]
         if self.comm.rank == 0:
-            c_star = max(sp.packing for sp in solver.scene.species)
-            write_collapse_state(Path(out) / COLLAPSE_STATE, self.pvd, c_star, tuple(bounds))
+            write_collapse_state(Path(out) / COLLAPSE_STATE, self.pvd, solver.c_star,
+                                 tuple(bounds))
 
     def write(self, solver) -> None:
         """Append the current state at time ``solver.t``."""
@@ -80,21 +80,9 @@ class FEMParaView:
         self.writer.write(solver.t)
         self.vtk.write_function(self.fields, solver.t)
         self.times.append(solver.t)
-        if self.comm.rank == 0:
-            self._write_pvd()
-
-    def _write_pvd(self) -> None:
-        lines = [
-            '<?xml version="1.0"?>',
-            '<VTKFile type="Collection" version="1.0">',
-            "  <Collection>",
-        ]
-        lines += [
-            f'    <DataSet timestep="{t:.12g}" part="0" file="fields/fields{n:06d}.pvtu"/>'
-            for n, t in enumerate(self.times)
-        ]
-        lines += ["  </Collection>", "</VTKFile>", ""]
-        self.pvd.write_text("\n".join(lines))
+        if self.comm.rank == 0:  # DOLFINx's names: fields/fields<n>.pvtu
+            files = [(t, f"fields/fields{n:06d}.pvtu") for n, t in enumerate(self.times)]
+            write_pvd(self.pvd, files)
 
     def close(self) -> None:
         """Close the ADIOS2 and VTK files."""

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from femgran.io import COLLAPSE_STATE, write_collapse_state
+from femgran.io import COLLAPSE_STATE, write_collapse_state, write_pvd
 
 __all__ = ["FVParaView"]
 
@@ -29,8 +29,7 @@ class FVParaView:
         self.pvd = Path(out) / "fields.pvd"
         gr = solver.grid
         bounds = (0.0, gr.nx * gr.dx, 0.0, gr.ny * gr.dy)
-        c_star = max(sp.packing for sp in solver.scene.species)
-        write_collapse_state(Path(out) / COLLAPSE_STATE, self.pvd, c_star, bounds)
+        write_collapse_state(Path(out) / COLLAPSE_STATE, self.pvd, solver.c_star, bounds)
 
     def write(self, solver) -> None:
         """Write the solver's current fields as the next file of the series."""
@@ -59,20 +58,7 @@ class FVParaView:
         name = f"fields_{len(self.entries):05d}.vti"
         img.save(str(self.folder / name))
         self.entries.append((solver.t, f"fields/{name}"))
-        self._write_pvd()
-
-    def _write_pvd(self) -> None:
-        lines = [
-            '<?xml version="1.0"?>',
-            '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
-            "  <Collection>",
-        ]
-        lines += [
-            f'    <DataSet timestep="{t:.6g}" group="" part="0" file="{f}"/>'
-            for t, f in self.entries
-        ]
-        lines += ["  </Collection>", "</VTKFile>", ""]
-        self.pvd.write_text("\n".join(lines))
+        write_pvd(self.pvd, self.entries)
 
     def close(self) -> None:
         """Nothing stays open between writes; the collection is complete after every write."""
