@@ -921,7 +921,9 @@ class FEMSolver:
         Courant number above 1, which would make c negative), the step is redone as two half
         steps, recursively ``numerics.fem.max_halvings`` times, as the FV backend does (0:
         never; the run then stops with the Courant number in the message). A step whose
-        packing or friction VI does not converge (:class:`SubSolveFailed`) is halved alike.
+        packing or friction VI does not converge (:class:`SubSolveFailed`) is halved alike. A
+        step (or half step) whose starting velocities already exceed the Courant limit
+        (:meth:`start_courant`) is split without being tried, as in the FV backend.
         """
         if self.fluid is not None and not self.fluid._initialised:
             self.fluid._initialise_pressures()  # before any state is saved for a redo
@@ -932,6 +934,9 @@ class FEMSolver:
             self._set_dt(base)
 
     def _advance(self, dt: float, level: int) -> StepInfo:
+        halvings = self.scene.numerics.fem.max_halvings
+        if level < halvings and self.start_courant(dt) > 1.0 + 1e-9:
+            return self._halves(dt, level)  # the velocities already exceed the limit
         self._set_dt(dt)
         state = self._save()
         t0 = time.perf_counter()
@@ -939,7 +944,7 @@ class FEMSolver:
             return self._single_step()
         except (_CourantExceeded, SubSolveFailed) as exc:
             rejected = time.perf_counter() - t0  # the attempt's work, redone as two halves
-            if level >= self.scene.numerics.fem.max_halvings:
+            if level >= halvings:
                 if isinstance(exc, SubSolveFailed):
                     raise SolverDiverged(f"{exc.detail}, even at Δt/{2**level}", exc.t,
                                          exc.step, exc.field, exc.where) from None
@@ -947,13 +952,21 @@ class FEMSolver:
                     f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
                     self.t, self.n, "c", exc.cell) from None
             self._restore(state)
-            first = self._advance(0.5 * dt, level + 1)
-            n = self.n
-            second = self._advance(0.5 * dt, level + 1)
-            self.n = n  # one step of the caller's Δt
-            info = first.then(second)
+            info = self._halves(dt, level)
             info.timings["rejected"] = info.timings.get("rejected", 0.0) + rejected
             return info
+
+    def _halves(self, dt: float, level: int) -> StepInfo:
+        """The step as two half steps (each halved again where it needs): one step of Δt."""
+        first = self._advance(0.5 * dt, level + 1)
+        n = self.n
+        second = self._advance(0.5 * dt, level + 1)
+        self.n = n  # one step of the caller's Δt
+        return first.then(second)
+
+    def start_courant(self, dt: float) -> float:
+        """The outflow Courant number at ``dt`` of the velocities the next step starts from."""
+        return self._courant_number(self.u.x.array, self.c.x.array, dt)[0]
 
     def _set_dt(self, dt: float) -> None:
         """Δt of the next (sub)step, in the solver and in its compiled forms."""
@@ -980,13 +993,20 @@ class FEMSolver:
         That is, where the facet velocities ``U`` (local array) would take more than a cell
         holds in one step: outflow Courant number above 1.
         """
-        self._u_out.x.array[:] = U
-        rate = self._assemble(self.f_out_rate)[: self._nq]
-        courant = np.where(c_old[: self._nq] > 0, self.dt * rate / self.vol.x.array[: self._nq],
-                           0.0)
-        worst = self._max(courant, initial=0.0)
+        worst, courant = self._courant_number(U, c_old, self.dt)
         if worst > 1.0 + 1e-9:
             raise _CourantExceeded(worst, self._where(courant, np.argmax))
+
+    def _courant_number(self, U: np.ndarray, c: np.ndarray, dt: float):
+        """The outflow Courant number at ``dt`` of the facet velocities ``U`` (local array).
+
+        Returns its largest value over the cells holding material (all ranks) and its values
+        at the owned cells.
+        """
+        self._u_out.x.array[:] = U
+        rate = self._assemble(self.f_out_rate)[: self._nq]
+        courant = np.where(c[: self._nq] > 0, dt * rate / self.vol.x.array[: self._nq], 0.0)
+        return self._max(courant, initial=0.0), courant
 
     def _single_step(self) -> StepInfo:
         """One step of the current Δt (:meth:`step` halves it where the transport needs)."""

@@ -391,6 +391,11 @@ class FEMMixture(FEMSolver):
         self._lams = lams
         self._sync()
 
+    def start_courant(self, dt: float) -> float:
+        """The largest outflow Courant number at ``dt`` of any species' starting velocities."""
+        return max(self._courant_number(u.x.array, c.x.array, dt)[0]
+                   for c, u in zip(self.cs, self.us))
+
     def _single_step(self) -> StepInfo:
         """One step of the current Δt; raises :class:`SolverDiverged` on failure."""
         if self.fluid is not None:  # a moving fluid: femgran.fem.species_fluid

@@ -335,7 +335,10 @@ class FVSolver:
         When the corrected velocities would empty a cell faster than the explicit donor-cell
         transport allows (outflow Courant number above 1, which would make c negative), the step
         is redone as two half steps, recursively ``numerics.fv.max_halvings`` times (0: never;
-        the run then stops with the Courant number in the message).
+        the run then stops with the Courant number in the message). A step (or half step)
+        whose starting velocities already exceed that limit (:meth:`start_courant`) is split
+        without being tried: the attempt would be thrown away (measured on the dry set 1,
+        a = 3, 1 cm, Δt = 2.5 ms, FEM: all 290 such steps of 600 were halved, and 1 other).
         """
         if not hasattr(self, "_pe0"):  # the energy budget, from the state the run starts with
             self._pe0 = self.potential_energy() + self.kinetic_energy()
@@ -350,7 +353,15 @@ class FVSolver:
         """Go back to a state from :meth:`_save`."""
         self.c, self.u, self.v, self.p, self._lam, self.t, self.n = state
 
+    def start_courant(self, dt: float) -> float:
+        """The outflow Courant number at ``dt`` of the velocities the next step starts from."""
+        gr = self.grid
+        return float(np.max(np.where(
+            self.c > 0, _outflow_courant(gr, self.u[1:-1, :], self.v[:, 1:-1], dt), 0.0)))
+
     def _advance(self, dt: float, level: int) -> StepInfo:
+        if level < self.num.max_halvings and self.start_courant(dt) > 1.0 + 1e-9:
+            return self._halves(dt, level)  # the velocities already exceed the limit
         state = self._save()
         fluid_state = self.fluid.save() if self.fluid is not None else None
         t0 = time.perf_counter()
@@ -367,13 +378,17 @@ class FVSolver:
             self._restore(state)
             if self.fluid is not None:
                 self.fluid.restore(fluid_state)
-            first = self._advance(0.5 * dt, level + 1)
-            n = self.n
-            second = self._advance(0.5 * dt, level + 1)
-            self.n = n  # one step of the caller's Δt
-            info = first.then(second)
+            info = self._halves(dt, level)
             info.timings["rejected"] = info.timings.get("rejected", 0.0) + rejected
             return info
+
+    def _halves(self, dt: float, level: int) -> StepInfo:
+        """The step as two half steps (each halved again where it needs): one step of Δt."""
+        first = self._advance(0.5 * dt, level + 1)
+        n = self.n
+        second = self._advance(0.5 * dt, level + 1)
+        self.n = n  # one step of the caller's Δt
+        return first.then(second)
 
     def _step(self, dt: float) -> StepInfo:
         gr, num = self.grid, self.num

@@ -364,6 +364,13 @@ class FVMixture(FVSolver):
         self.cs, self.us, self.vs, self.ps, self._lams, self.t, self.n = state
         self._sync()
 
+    def start_courant(self, dt: float) -> float:
+        """The largest outflow Courant number at ``dt`` of any species' starting velocities."""
+        gr = self.grid
+        return max(float(np.max(np.where(
+            c > 0, _outflow_courant(gr, u[1:-1, :], v[:, 1:-1], dt), 0.0)))
+            for c, u, v in zip(self.cs, self.us, self.vs))
+
     def _step(self, dt: float) -> StepInfo:
         gr, num = self.grid, self.num
         self._h = dt

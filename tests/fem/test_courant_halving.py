@@ -8,13 +8,22 @@ front curve of the Δt = 2.5 ms run within 3.3 mm (3.3 % of h0; 0.1 mm at 0.3 s)
 without halvings the same run stops at step 1 naming the outflow Courant number
 (tests/bench/test_bench.py). Two ranks give the serial answer with halvings too
 (tests/fem/test_fem_mpi.py, case ``dam-halved``).
+
+A step whose starting velocities already exceed the limit is split without being tried, in
+both backends (``start_courant``): measured on the dry a = 2 column at 2 cm, Δt = 10 ms, to
+0.8 s, the same 141 sub-steps (60 of 80 steps halved) and the same front to the last digit as
+trying every step first, with 0 instead of 60 attempts thrown away (wall time 5.4 s against
+7.4 s FV, 6.2 s against 9.2 s FEM, loaded machine); in k–ε air with collisions one of 80 steps
+is halved that trying first took whole (front 3e-11 m apart); dry A1.4 (two species) the same
+100 sub-steps, rejected work 0.6 s against 30 s of 64 s (FV).
 """
 
 import numpy as np
 import pytest
 
 from femgran import scenes
-from femgran.run import run
+from femgran.diagnostics import front_position
+from femgran.run import _fem, _fv, run
 
 SCENE = ("physics.fluid=none", "physics.collisions=false", "initial.aspect_ratio=1",
          "geometry.length=0.4", "time.t_end=0.3", "time.output_interval=0.05",
@@ -67,3 +76,36 @@ def test_a_step_whose_packing_vi_fails_is_halved_too():
     assert halved["status"] == "completed", halved["message"]
     assert halved["substeps"] > halved["steps"] == 4
     assert halved["mass_drift_rel"] < 1e-12
+
+
+@pytest.mark.parametrize("backend", ["fv", "fem"])
+def test_a_step_already_beyond_the_limit_is_split_without_being_tried(backend):
+    """The split before the attempt gives the run of trying first, without its rejections."""
+    scene = scenes.get("set1", [
+        "physics.fluid=none", "physics.collisions=false", "initial.aspect_ratio=2",
+        "geometry.length=0.8", "numerics.fem.h=0.02", "numerics.fv.dx=0.02",
+        "numerics.fem.dt=0.01", "numerics.fv.dt=0.01"])
+    runs = {}
+    for presplit in (True, False):
+        sol = (_fem if backend == "fem" else _fv)(scene)
+        if not presplit:  # the old policy: try every step at its full Δt first
+            sol.start_courant = lambda dt: 0.0
+        thrown = []
+        restore = sol._restore
+        sol._restore = lambda state: (thrown.append(1), restore(state))
+        subs, fronts = [], []
+        while sol.t < 0.6 - 1e-9:
+            ahead = sol.start_courant(sol.dt)
+            info = sol.step()
+            subs.append(info.substeps)
+            if ahead > 1.0 + 1e-9:
+                assert info.substeps > 1
+            x, h = sol.deposit_profile()
+            fronts.append(front_position(x, h, 0.01 * scene.h0))
+        runs[presplit] = np.array(subs), len(thrown), np.array(fronts)
+    (subs, thrown, fronts), (subs0, thrown0, fronts0) = runs[True], runs[False]
+    assert (subs0 > 1).sum() > 20  # the case halves many steps
+    np.testing.assert_array_equal(subs, subs0)
+    np.testing.assert_allclose(fronts, fronts0, rtol=0, atol=1e-12)
+    assert thrown0 >= (subs0 > 1).sum()  # trying first throws an attempt away per halving
+    assert thrown < 0.1 * thrown0

@@ -211,10 +211,15 @@ def test_time_step_far_beyond_the_transport_limit_is_caught():
 
 def test_step_halving_rescues_a_too_large_time_step():
     sol = FVSolver(scene(*HUGE_DT))
-    infos = [sol.step() for _ in range(8)]
-    assert max(i.substeps for i in infos) > 1
+    infos = []
+    for _ in range(8):
+        ahead = sol.start_courant(sol.dt) > 1.0 + 1e-9  # split without being tried
+        infos.append((ahead, sol.step()))
+    assert max(i.substeps for _, i in infos) > 1
     # an attempt redone as two halves is charged to the step as "rejected" time
-    assert all((i.substeps > 1) == (i.timings.get("rejected", 0.0) > 0) for i in infos)
+    assert all((i.substeps > 1) == (i.timings.get("rejected", 0.0) > 0)
+               for ahead, i in infos if not ahead)
+    assert all(i.substeps > 1 for ahead, i in infos if ahead)
     assert sol.t == pytest.approx(8 * 0.04)
     bounds_and_mass(sol)
 
