@@ -18,6 +18,17 @@ problem is already solved, so the verdict is the natural residual,
 max_i |A_ii (x_i − clip(x_i − F_i/A_ii, lower_i, upper_i))| in the units of F, checked after
 every solve (for x >= 0 it is max_i |min(A_ii x_i, F_i)|).
 
+SNES VI counts an unknown within ``snes_vi_zero_tolerance`` of a bound (with F pushing it there)
+as on that bound and never moves it. When a solve ends above the tolerance, such unknowns are put
+exactly on their bounds before the next solve from the iterate (:meth:`BoundedVI._snap`), so
+that the iterate is the one SNES's active set describes. Without it, friction links whose bound
+is below that tolerance (a trace) kept λ = 0 (dry A1.4, a = 6, 1 cm: the run stopped at 0.125 s,
+see :meth:`BoundedVI._snap`). Solves that converge are left as they were: put on the bounds
+before every solve, the unknowns moved by up to 1.7e-8 m/s (in units of F, below the
+tolerance), which the frictional mixture step amplified (split set 1, F = 0.25, corner pressure
+against the monodisperse run 1.2e-5 of its peak at 0.3 s, at most 7.2e-7 without;
+``tests/fem/test_fem_species.py``).
+
 On the friction problem the reduced systems hold chains of links that are singular up to a
 small diagonal shift (:data:`femgran.fem.friction.SHIFT`); with a relative shift of
 1e-12 the direct solves are too inexact and the active set cycles (measured: 50+ iterations
@@ -130,7 +141,11 @@ class BoundedVI:
         defaults = dict(DEFAULT_OPTIONS)
         if A.getComm().getSize() > 1:
             defaults.update(PARALLEL_DIRECT if parallel is None else parallel)
-        set_options(prefix, {**defaults, **(options or {})}, snes.setFromOptions)
+        merged = {**defaults, **(options or {})}
+        #: SNES VI's distance to a bound at which an unknown counts as on it (PETSc's own default
+        #: where the options leave it)
+        self.zero_tol = float(merged.get("snes_vi_zero_tolerance", 1.0e-8))
+        set_options(prefix, merged, snes.setFromOptions)
         snes.setFunction(self._residual, self.f)
         snes.setJacobian(self._jacobian, A, A)
         self.snes = snes
@@ -156,19 +171,39 @@ class BoundedVI:
         self.x.setArray(np.clip(x, lower, upper))
         d = self.A.getDiagonal().getArray(readonly=True)
         its, best = 0, np.inf
-        for _ in range(1 + RESTARTS):
+        for attempt in range(1 + RESTARTS):
+            if attempt:
+                self._snap(lower, upper)
             self.snes.solve(None, self.x)
             reason = self.snes.getConvergedReason()
             its += self.snes.getIterationNumber()
             error = self._natural_residual(d, lower, upper)
             # SNES stops on its reduced residual (e.g. reason 3, relative decrease) while the
-            # natural residual can still sit just above tol: go on from the iterate, as long
-            # as that improves it
+            # natural residual can still sit just above tol: go on from the iterate (with the
+            # unknowns SNES holds as active put on their bounds), as long as that improves it
             if error <= self.tol or not error < 0.5 * best:
                 break
             best = error
         x[:] = self.x.getArray(readonly=True)
         return VIResult(its, reason, error, error <= self.tol)
+
+    def _snap(self, lower, upper) -> None:
+        """Put the unknowns that SNES VI counts as on a bound exactly on it.
+
+        ``vinewtonrsls`` takes x_i as active at its upper bound where x_i >= upper_i − zero_tol
+        and F_i < 0 (at its lower bound alike) and never moves an active unknown: one that is
+        only near its bound stays where it is. Where the two bounds are closer than zero_tol
+        (friction links of a trace, |λ| <= 6e-17 N s/m against 1e-16) an initial λ = 0 was
+        kept while F pushed it to the bound: SNES reported convergence of the reduced residual
+        with a natural residual of A_ii·6e-17 = 1.2e-7 m/s left (dry A1.4, a = 6, 1 cm, step 50,
+        the interaction impulses of the two species).
+        """
+        self._residual(None, self.x, self.f)
+        xs = self.x.getArray(readonly=True)
+        f = self.f.getArray(readonly=True)
+        at_upper = (xs >= upper - self.zero_tol) & (f < 0.0)
+        at_lower = (xs <= lower + self.zero_tol) & (f > 0.0)
+        self.x.setArray(np.where(at_upper, upper, np.where(at_lower, lower, xs)))
 
     def _natural_residual(self, d, lower, upper) -> float:
         """The natural residual, max |d (x − clip(x − F/d, lo, hi))| over all ranks."""

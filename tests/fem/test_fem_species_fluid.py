@@ -131,17 +131,19 @@ def test_split_species_in_water_give_the_monodisperse_run():
 
 
 def test_steps_are_halved_in_a_moving_fluid_with_several_species():
-    """B1.1 grains in laminar water at Δt = 10 ms (2 cm cells): steps whose transport would
+    """B1.1 grains in laminar water at Δt = 20 ms (2 cm cells): steps whose transport would
     empty a cell (or whose VI fails) are redone as two half steps with the fluid's state
-    restored (measured: steps 33 and 39 of 40 halved, masses to 3e-16); without halvings the
-    run stops at the first of them."""
+    restored (measured: step 18 of 20 halved, its pressure VI failing at 0.34 s, masses to
+    1.3e-16); without halvings the run stops at the first of them. At Δt = 10 ms steps 33 and
+    39 of 40 were halved until the VI put SNES's active unknowns on their bounds
+    (femgran.fem.lcp.BoundedVI._snap); since then none is."""
     over = ([x for x in BASE if not x.startswith(("numerics.", "time."))] + WATER
-            + ["numerics.fem.h=0.02", "numerics.fem.dt=0.01"])
+            + ["numerics.fem.h=0.02", "numerics.fem.dt=0.02"])
     sol = FEMSolver(scenes.get("B1.1", over))
     m0 = sol.masses()
-    halved = [k for k in range(1, 41) if sol.step().substeps > 1]
+    halved = [k for k in range(1, 21) if sol.step().substeps > 1]
     assert halved
-    assert sol.n == 40 and sol.t == pytest.approx(0.4)
+    assert sol.n == 20 and sol.t == pytest.approx(0.4)
     np.testing.assert_allclose(sol.masses(), m0, rtol=1e-14)
     assert sol.max_speed() > 0.1
     stiff = FEMSolver(scenes.get("B1.1", over + ["numerics.fem.max_halvings=0"]))

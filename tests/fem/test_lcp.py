@@ -1,0 +1,59 @@
+"""The bounded linear VI of the FEM backend (femgran.fem.lcp.BoundedVI) on a friction chain.
+
+A chain of links between two walls, A = C M⁻¹ Cᵀ (plus the friction's relative shift) for the
+floor masses of a trace species (A_ii = 2e9 m/s per N s/m), as in dry A1.4 (a = 6, 1 cm) at
+step 50, where the interaction impulses of the fines failed: links whose bounds, 6e-17 N s/m,
+lie below SNES VI's zero tolerance (1e-16) started at λ = 0 and stayed there, SNES reporting
+convergence with a natural residual of 2e9 · 6e-17 = 1.2e-7 m/s above the tolerance (1e-7 m/s).
+The answer is checked against the FV's primal–dual active set solve of the same QP.
+"""
+
+import numpy as np
+import scipy.sparse as sp
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from femgran.fem.friction import SHIFT
+from femgran.fem.lcp import BoundedVI
+from femgran.fem.solver import FRICTION_TOL, TOL_VELOCITY
+from femgran.fv.lcp import solve_box_qp
+
+TOL = FRICTION_TOL * TOL_VELOCITY  # the friction VI's tolerance (m/s)
+
+
+def chain(n_dofs: int, minv: float) -> sp.csr_matrix:
+    """C M⁻¹ Cᵀ (1 + SHIFT on the diagonal) of n_dofs + 1 links between two walls."""
+    C = sp.diags([np.ones(n_dofs), -np.ones(n_dofs)], [0, -1], shape=(n_dofs + 1, n_dofs))
+    A = (C @ sp.diags(np.full(n_dofs, minv)) @ C.T).tocsr()
+    return (A + SHIFT * sp.diags(A.diagonal())).tocsr()
+
+
+def solve(A: sp.csr_matrix, q, lower, upper, x0):
+    n = A.shape[0]
+    mat = PETSc.Mat().createAIJ((n, n), csr=(A.indptr, A.indices, A.data), comm=MPI.COMM_SELF)
+    mat.assemble()
+    vi = BoundedVI(mat, "test_lcp_", {}, tol=TOL)
+    vi.q.setArray(q)
+    x = x0.copy()
+    res = vi.solve(x, lower, upper)
+    vi.destroy()
+    mat.destroy()
+    return x, res
+
+
+def test_bounds_below_the_zero_tolerance_are_reached():
+    A = chain(8, 1.0e9)
+    rng = np.random.default_rng(6)
+    q = rng.uniform(-0.1, 0.1, A.shape[0])  # relative link velocities before friction (m/s)
+    bound = np.full(A.shape[0], 6.0e-17)  # a trace: c̄ ~ 1e-12 at the links
+    bound[[2, 3, 6]] = 1.0e-9  # links the impulses can hold (sticking)
+    x, res = solve(A, q, -bound, bound, np.zeros_like(q))
+    assert res.converged, res
+    ref = solve_box_qp(A, q, -bound, bound, tridiagonal=True, grad_tol=TOL)
+    assert ref.converged
+    assert np.allclose(x, ref.x, rtol=1e-9, atol=1e-9 * 6.0e-17)
+    # the trace links slide at their bound, against their relative velocity
+    trace = bound < 1e-16
+    F = A @ x + q
+    assert np.all(np.abs(x[trace]) == 6.0e-17)
+    assert np.all(np.sign(x[trace]) == -np.sign(F[trace]))
