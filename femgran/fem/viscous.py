@@ -89,7 +89,49 @@ column run out less (2.07 against 2.46 x0 at 2 cm, η loaded by p where packed a
 overburden elsewhere) and a 20° heap slide (0.05–0.16 m/s, with every load tried);
 |γ̇| = √(2 D:D) (the norm) instead of the thesis's invariant (2√|det D| in 2-D, 0 for
 uniaxial strain): 20° heap at rest with both, runout 2.76 x0 at 1 cm with the load
-max(p, ½ ρ|g|Δy) (this module's load without the exposure factor: 2.92 x0).
+max(p, ½ ρ|g|Δy) (this module's load without the exposure factor: 2.92 x0, a figure not
+reproduced since: 2.58, see below).
+
+**The runout against the peer solver (measured on d89f4f0, DESIGN.md §3.1 item 3).** The dry
+a = 2 column of the slow rung in tests/fem/test_tensor_rheology.py (μ(I), Δμ = 0.26,
+I0 = 0.279, Δt = 1 ms, runout in x0 at t = 1 s), one change at a time; the command is the
+test's, ``femgran run set1 --backend fem --set physics.fluid=none --set
+physics.collisions=false --set physics.coulomb=tensor --set numerics.fem.friction=regularised
+--set physics.rheology=mu_i --set initial.aspect_ratio=2 --set initial.x0=0.1 --set
+geometry.length=0.8 --set numerics.fem.h=H --set numerics.fem.dt=0.001 --set time.t_end=1.0``
+plus the ``--set`` of the row; the rows without one patched the named function for the run:
+
+======================================================== ====== ====== ======
+change                                                   2 cm   1 cm   0.5 cm
+======================================================== ====== ====== ======
+none: μs = tan φ = tan 26°                               2.40   2.58   2.89
+η loaded by p alone (:func:`rheology_pressure` → p)      2.29   2.54   -
+bed as the bulk: no-slip, τ_w = η(γ̇_w) γ̇_w with          2.56   2.55   -
+γ̇_w = 2 u_t/Δy, μ(I_w), floor and vertex fill
+bed Coulomb with μ(I_w) instead of tan φ_w               2.37   -      -
+left wall frictionless (loaded by max(p, overburden))   2.45   2.64   -
+|γ̇| = √(2 D:D) instead of 2√|det D|                      2.34   2.55   -
+deviatoric operator (FORMS: dev sym)                     -      2.33   -
+strain of the RT velocity (no :meth:`material_velocity`) 2.47   2.56   -
+no fill mixing (η unscaled where c > 1e-3 c*)            2.15   -      -
+I with the bulk density γ c* instead of γ                2.42   -      -
+Δt = 2.5 ms                                              -      2.61   -
+the viscous solve by MUMPS instead of PETSc's LU         -      2.58   -
+no momentum transport (μs = tan 20.9°, against 2.87)     2.65   -      -
+constant friction (``physics.rheology=coulomb``)         2.49   2.88   3.37
+μs = tan 20.9° (``species[0].friction_angle=20.9``)      2.87   3.42   4.03
+======================================================== ====== ====== ======
+
+The stress magnitude is right (τ_xy = μ p in simple shear to 5e-12, test (3a)), and no choice
+of the scheme moves the runout at 2 or 1 cm by more than 0.25 x0. The parameter μs does: since
+μ(I) ≥ μs, μ(I) with μs = tan φ cannot run out farther than the constant friction tan φ (2.58 <
+2.88 at 1 cm), but the peer's μ(I) ran out farther than its constant friction (3.89 against
+3.45 x0), and so did the prototype's (3.64 against 3.05): their μ(I) was below tan 26° in much
+of the flow, so their μs was below it. Δμ = 0.26 and I0 = 0.279 are Jop, Forterre and
+Pouliquen's glass-bead set (2006), whose μs is tan 20.9°; with it the front rests at 0.6 s as
+the peer's (at 0.5 cm: 3.3 x0 at 0.4 s, 4.03 from 0.6 s), within 4 % of 3.89 at 0.5 cm — but
+the runout does not converge under refinement with either μs (+0.18, +0.31 x0 per halving with
+tan 26°; +0.55, +0.61 with tan 20.9°).
 
 **The component form** (``physics.coulomb = "thesis"``, thesis eqs. 2.20/2.27 and 2.49:
 τ_ij = s_ij p tan φ, s_ij = sgn(∂u_i/∂x_j), off-diagonal only) regularised the same way: the
@@ -137,8 +179,11 @@ FORMS = {"tensor": ufl.sym, "thesis": lambda grad: grad}
 #: in serial, on several ranks every rank's LU of the gathered system
 #: (:data:`femgran.fem.lcp.PARALLEL_DIRECT`; MUMPS took 18.1 s against 11.7 s for the
 #: friction phase of the dry a = 2 column, 1 cm cells, to 0.2 s on 2 ranks, loaded machine).
-DEFAULT_OPTIONS: dict[str, object] = {"ksp_type": "preonly", "pc_type": "lu",
-                                      "pc_factor_mat_solver_type": "petsc"}
+DEFAULT_OPTIONS: dict[str, object] = {
+    "ksp_type": "preonly",
+    "pc_type": "lu",
+    "pc_factor_mat_solver_type": "petsc",
+}
 
 
 def rheology_pressure(p, c_above, weight_density, dy: float, c_star: float) -> np.ndarray:
@@ -168,7 +213,10 @@ def rheology_pressure(p, c_above, weight_density, dy: float, c_star: float) -> n
     ====================================== ============ ============ ========= ============
 
     (g tan φ = 4.785 m/s²; with the walls also loaded by this p_η the block decelerates at
-    3.85 m/s².)
+    3.85 m/s².) Re-measured on d89f4f0 and on ae12ee8 (the commit that brought this load):
+    this load 2.40 / 2.58 / 2.89 x0 at 2 / 1 / 0.5 cm, p alone 2.29 / 2.54 at 2 / 1 cm; the
+    table's 2.92 and 3.18 at 1 cm and 2.73 at 2 cm are not reproduced (the module docs' runout
+    table has the measurements and the command).
 
     The overburden is about twice the mean stress near a free face (σ_xx = 0 there, so
     p ≈ σ_yy/2), and μ·overburden ≈ tan 26° ρ g z holds the face: the column stands.
@@ -265,28 +313,34 @@ class ViscousStep:
         self._nt = T1.dofmap.index_map.size_local * T1.dofmap.index_map_bs
         self._np = P.dofmap.index_map.size_local
         self._nq = Q.dofmap.index_map.size_local
-        self.area = _assemble_local(fem.form(
-            ufl.inner(ufl.as_matrix([[1.0, 1.0], [1.0, 1.0]]), psi) * m.dx_vertex))
+        self.area = _assemble_local(
+            fem.form(ufl.inner(ufl.as_matrix([[1.0, 1.0], [1.0, 1.0]]), psi) * m.dx_vertex)
+        )
         self._area_p = _assemble_local(fem.form(phi * m.dx_vertex))
         # walls: tangential velocity at the wall vertices, u_t = (Tw U)/(∫ψ ds)
         t = ufl.as_vector((-n[1], n[0]))
         self.Tw = dolfinx.fem.petsc.assemble_matrix(
-            fem.form(ufl.dot(u, t) * phi * m.ds_vertex), bcs=[bc])
+            fem.form(ufl.dot(u, t) * phi * m.ds_vertex), bcs=[bc]
+        )
         self.Tw.assemble()
         self._wall_len = _assemble_local(fem.form(phi * m.ds_vertex))
         self.on_wall = self._wall_len[: self._np] > 0
         tdim = mesh.topology.dim
         mesh.topology.create_connectivity(tdim - 1, tdim)
-        bed_facets = np.concatenate([facet_tags.find(TAGS["bottom"]),
-                                     facet_tags.find(TAGS["slope_bed"])])
+        bed_facets = np.concatenate(
+            [facet_tags.find(TAGS["bottom"]), facet_tags.find(TAGS["slope_bed"])]
+        )
         bed = fem.locate_dofs_topological(P, tdim - 1, bed_facets)
         self.bed = np.zeros(self._np, dtype=bool)
         self.bed[bed[bed < self._np]] = True
         # the bed's cos²θ = n_y² at its vertices (the normal stress of a weight per unit
         # horizontal length, p_bed of update); the mean over the walls through the vertex
-        self.bed_cos2 = np.where(self.bed, _assemble_local(fem.form(
-            n[1] ** 2 * phi * m.ds_vertex))[: self._np] / np.where(
-                self.on_wall, self._wall_len[: self._np], 1.0), 0.0)
+        self.bed_cos2 = np.where(
+            self.bed,
+            _assemble_local(fem.form(n[1] ** 2 * phi * m.ds_vertex))[: self._np]
+            / np.where(self.on_wall, self._wall_len[: self._np], 1.0),
+            0.0,
+        )
         self.vertex_x = P.tabulate_dof_coordinates()[: self._np, :2]
         # coefficients of the cell and wall terms: the cells' component weights W (Pa s)
         self.weight_c = fem.Function(T0)
@@ -294,12 +348,15 @@ class ViscousStep:
         self.lift = fem.Function(T1)  # L_v of the last iterate
         self.u_k = fem.Function(V)
         self.strain_c = fem.Function(T0)
-        self._strain_expr = fem.Expression(G(ufl.grad(self.u_k)) + self.lift,
-                                           T0.element.interpolation_points)
+        self._strain_expr = fem.Expression(
+            G(ufl.grad(self.u_k)) + self.lift, T0.element.interpolation_points
+        )
         self._cell = fem.Function(Q)
         self.f_vertex_mean = fem.form(self._cell * phi * m.dx_vertex)
-        a = (ufl.inner(ufl.elem_mult(self.weight_c, G(ufl.grad(u))), G(ufl.grad(v))) * m.dx
-             + self.beta * ufl.dot(u, t) * ufl.dot(v, t) * m.ds_vertex)
+        a = (
+            ufl.inner(ufl.elem_mult(self.weight_c, G(ufl.grad(u))), G(ufl.grad(v))) * m.dx
+            + self.beta * ufl.dot(u, t) * ufl.dot(v, t) * m.ds_vertex
+        )
         self.f_cell_wall = fem.form(a)
         self.R = dolfinx.fem.petsc.assemble_matrix(self.f_cell_wall, bcs=[self.bc])
         self.R.assemble()
@@ -376,9 +433,12 @@ class ViscousStep:
         length = fem.Function(V)
         ones = fem.Function(V)
         ones.x.array[:] = 1.0
-        length.x.array[:] = 1.0 / _assemble_local(fem.form(
-            ufl.dot(v("+"), n("+")) * ufl.dot(ones("+"), n("+")) * self.m.dS
-            + ufl.dot(v, n) * ufl.dot(ones, n) * self.m.ds))
+        length.x.array[:] = 1.0 / _assemble_local(
+            fem.form(
+                ufl.dot(v("+"), n("+")) * ufl.dot(ones("+"), n("+")) * self.m.dS
+                + ufl.dot(v, n) * ufl.dot(ones, n) * self.m.ds
+            )
+        )
         self._length = length.x.array.copy()
 
     def material_velocity(self, U: fem.Function, c_cell: np.ndarray) -> fem.Function:
@@ -465,13 +525,21 @@ class ViscousStep:
         if prm["rheology"] == "mu_i":
             i = kinetic.inertial_number(rate, p, prm["diameter"], prm["grain_density"])
             mu = kinetic.mu_of_i(i, prm["mu_s"], prm["dmu"], prm["i0"])
-        eta = kinetic.regularised_viscosity(mu, p, rate, prm["eta_min"], prm["eta_max"],
-                                            prm["delta"])
+        eta = kinetic.regularised_viscosity(
+            mu, p, rate, prm["eta_min"], prm["eta_max"], prm["delta"]
+        )
         return np.clip(fill, 0.0, 1.0) * eta
 
-    def update(self, U: fem.Function, p_cell: np.ndarray, c_cell: np.ndarray,
-               half_cell_weight: np.ndarray, mass_dt: np.ndarray,
-               p_wall: np.ndarray | None = None, p_bed: np.ndarray | None = None) -> None:
+    def update(
+        self,
+        U: fem.Function,
+        p_cell: np.ndarray,
+        c_cell: np.ndarray,
+        half_cell_weight: np.ndarray,
+        mass_dt: np.ndarray,
+        p_wall: np.ndarray | None = None,
+        p_bed: np.ndarray | None = None,
+    ) -> None:
         """Assemble M/Δt + K(η) + W(β) for η, β of the velocity ``U`` (the last iterate).
 
         Args:
@@ -498,8 +566,11 @@ class ViscousStep:
         # Coulomb walls
         self.Tw.mult(U.x.petsc_vec, self._yp)
         wall_len = self._wall_len[: self._np]
-        u_t = np.where(self.on_wall, self._yp.getArray(readonly=True)
-                       / np.where(self.on_wall, wall_len, 1.0), 0.0)
+        u_t = np.where(
+            self.on_wall,
+            self._yp.getArray(readonly=True) / np.where(self.on_wall, wall_len, 1.0),
+            0.0,
+        )
         p_w = p_v if p_wall is None else self.vertex_mean(p_wall)
         p_w = p_w + np.where(self.bed, self.vertex_mean(half_cell_weight), 0.0)
         if p_bed is not None:  # the larger vertical load, as a normal stress
@@ -522,11 +593,11 @@ class ViscousStep:
         A.axpy(1.0, self.K, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
         self._diag.setArray(mass_dt)
         A.setDiagonal(self._diag, addv=PETSc.InsertMode.ADD_VALUES)
-        self.last = {"eta_cell_max": _allmax(w_c.max(axis=(1, 2)) / _FACTOR[self.form],
-                                             self.comm),
-                     "eta_vertex_max": _allmax(w_v.max(axis=(1, 2)) / _FACTOR[self.form],
-                                               self.comm),
-                     "beta_max": _allmax(beta, self.comm)}
+        self.last = {
+            "eta_cell_max": _allmax(w_c.max(axis=(1, 2)) / _FACTOR[self.form], self.comm),
+            "eta_vertex_max": _allmax(w_v.max(axis=(1, 2)) / _FACTOR[self.form], self.comm),
+            "beta_max": _allmax(beta, self.comm),
+        }
 
     def solve(self, rhs_owned: np.ndarray) -> tuple[np.ndarray, int]:
         """Solve the assembled system for the owned RT dofs; returns (U, KSP reason)."""

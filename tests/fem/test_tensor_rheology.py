@@ -50,8 +50,13 @@ TENSOR = ["physics.coulomb=tensor", "numerics.fem.friction=regularised"]
 
 
 def test_tensor_scenes_build_the_viscous_step_and_the_default_is_unchanged():
-    base = ["physics.fluid=none", "physics.collisions=false", "initial.aspect_ratio=1",
-            "geometry.length=0.4", "numerics.fem.h=0.02"]
+    base = [
+        "physics.fluid=none",
+        "physics.collisions=false",
+        "initial.aspect_ratio=1",
+        "geometry.length=0.4",
+        "numerics.fem.h=0.02",
+    ]
     default = FEMSolver(scenes.get("set1", base))
     assert default.viscous is None and default.describe()["friction"] == "projection"
     tensor = FEMSolver(scenes.get("set1", base + TENSOR))
@@ -89,8 +94,11 @@ def test_launched_block_decelerates_at_g_tan_phi_wall_with_coulomb_bed():
     assert decel == pytest.approx(expected, rel=0.05)
 
 
-@pytest.mark.xfail(strict=True, reason="bed friction = bulk friction: the regularised bulk at"
-                   " yield shears above the base (measured 4.52 against 4.785 m/s²)")
+@pytest.mark.xfail(
+    strict=True,
+    reason="bed friction = bulk friction: the regularised bulk at"
+    " yield shears above the base (measured 4.52 against 4.785 m/s²)",
+)
 def test_launched_block_with_bed_as_rough_as_the_bulk_slides_rigidly():
     """(1b) With φ_wall = φ the rigid slide needs the bulk exactly at its yield stress.
 
@@ -123,11 +131,14 @@ def creep_bound(sol, tilt_deg: float, depth: float) -> float:
     return rate * depth + slip
 
 
-@pytest.mark.parametrize("extra", [
-    [],
-    ["numerics.fem.viscosity_cap=1e6"],
-    ["numerics.fem.sign_width=1e-2", "numerics.fem.viscosity_cap=1e6"],
-])
+@pytest.mark.parametrize(
+    "extra",
+    [
+        [],
+        ["numerics.fem.viscosity_cap=1e6"],
+        ["numerics.fem.sign_width=1e-2", "numerics.fem.viscosity_cap=1e6"],
+    ],
+)
 def test_layer_tilted_20_degrees_creeps_below_the_regularisation_bound(extra):
     """(2) Below φ the regularised law cannot hold exactly: it creeps, below the δ bound."""
     sol = FEMSolver(friction_layer("geometry.gravity_angle=20", *TENSOR, *extra))
@@ -138,8 +149,10 @@ def test_layer_tilted_20_degrees_creeps_below_the_regularisation_bound(extra):
         c_min = min(c_min, min_c(sol))
     creep = float(np.mean(speeds[-40:]))  # the last 0.1 s
     bound = creep_bound(sol, 20.0, 0.1)
-    print(f"\n20° layer {extra}: peak {max(speeds):.2e} m/s, creep (last 0.1 s) {creep:.2e}"
-          f" m/s, bound {bound:.2e} m/s")
+    print(
+        f"\n20° layer {extra}: peak {max(speeds):.2e} m/s, creep (last 0.1 s) {creep:.2e}"
+        f" m/s, bound {bound:.2e} m/s"
+    )
     assert creep < bound
     assert max(speeds) < 1e-2  # no slide: the transient stays an order below a slide
     bounds_and_mass(sol, c_min)
@@ -149,10 +162,21 @@ def test_strain_of_rigid_rotation_is_zero_and_of_simple_shear_is_the_rate():
     """(3) Frame indifference of the discrete strain, and τ = η γ̇ in simple shear."""
     from dolfinx import fem
 
-    sol = FEMSolver(scenes.get("set1", [
-        "physics.fluid=none", "physics.collisions=false", *TENSOR, "initial.x0=0.05",
-        "initial.h0=0.03", "geometry.length=0.1", "geometry.height=0.06",
-        "numerics.fem.h=0.01"]))
+    sol = FEMSolver(
+        scenes.get(
+            "set1",
+            [
+                "physics.fluid=none",
+                "physics.collisions=false",
+                *TENSOR,
+                "initial.x0=0.05",
+                "initial.h0=0.03",
+                "geometry.length=0.1",
+                "geometry.height=0.06",
+                "numerics.fem.h=0.01",
+            ],
+        )
+    )
     vs = sol.viscous
     xv = vs.T1.tabulate_dof_coordinates()[: vs._nt // 4]
     # vertices two cells from the walls: the wall dofs are dropped from the lifting
@@ -184,14 +208,112 @@ def test_strain_of_rigid_rotation_is_zero_and_of_simple_shear_is_the_rate():
     assert np.abs(d_vert[far][:, 0, 1]).max() < 1e-9 * rate
 
 
+@pytest.mark.parametrize("rheology", ["coulomb", "mu_i"])
+def test_viscous_operator_in_simple_shear_gives_shear_stress_mu_p(rheology):
+    """(3a) The assembled operator's shear stress in a simple shear is μ p, no factor 2 off.
+
+    u = (γ̇ y, 0) in a packed box with a hydrostatic p(y), the walls' Coulomb term off: the
+    force K(η)U on the vertical-facet dofs two rows and one column from the walls must be
+    −∂τ_xy/∂y ∫ x̂·φ_e with τ_xy(y) = μ p(y) γ̇/√(γ̇² + δ²) at the vertex rows above and below
+    the facet (μ = tan φ, or μ(I(γ̇, p)) with I = d γ̇/√(p/ρs)): τ = 2ηD with η = μ p/|γ̇|_reg
+    and |γ̇| = γ̇ in simple shear, as the peer solver's η = μ p/(√2 |D|), |D| = √(D:D). A
+    factor 2 in the strain rate or in η would put the force off by √2 or 2. Measured: equal
+    within 5.5e-12 (both laws).
+    """
+    import dolfinx
+    import ufl
+    from dolfinx import fem
+
+    sol = FEMSolver(
+        scenes.get(
+            "set1",
+            [
+                "physics.fluid=none",
+                "physics.collisions=false",
+                *TENSOR,
+                f"physics.rheology={rheology}",
+                "initial.x0=0.05",
+                "initial.h0=0.03",
+                "geometry.length=0.1",
+                "geometry.height=0.06",
+                "numerics.fem.h=0.01",
+            ],
+        )
+    )
+    sol.set_fractions(lambda x, y: sol.c_star + 0.0 * x)  # packed everywhere: fill 1
+    vs, prm = sol.viscous, sol.viscous.prm
+    prm["mu_wall"] = 0.0  # the bulk stress alone
+    rate, top, dy, nv = 2.0, 0.06, 0.01, sol._nv
+    rho_g = sol.gamma * sol.c_star * G
+
+    def pressure(y):
+        return rho_g * (top - y) + 50.0
+
+    def shear_stress(y):
+        mu = prm["mu_s"]
+        if rheology == "mu_i":
+            i = kinetic.inertial_number(rate, pressure(y), prm["diameter"], prm["grain_density"])
+            mu = kinetic.mu_of_i(i, prm["mu_s"], prm["dmu"], prm["i0"])
+        return mu * pressure(y) * rate / math.sqrt(rate**2 + prm["delta"] ** 2)
+
+    def rt(field):
+        f = fem.Function(sol.V)
+        f.interpolate(field)
+        return f
+
+    u = rt(lambda x: np.vstack([rate * x[1], np.zeros_like(x[0])]))
+    u.x.array[:] *= sol.inner
+    c = sol.c.x.array[: sol._nq].copy()
+    p = pressure(sol._xc[:, 1])
+    vs.update(u, p, c, np.zeros_like(p), np.zeros(nv))
+    assert prm["eta_min"] < vs.last["eta_cell_max"] < prm["eta_max"]
+    K = vs.energy_matrix()
+    force = K.createVecLeft()
+    K.mult(u.x.petsc_vec, force)
+    force = force.getArray(readonly=True)
+    v = ufl.TestFunction(sol.V)
+    load = fem.assemble_vector(fem.form(ufl.dot(ufl.as_vector((1.0, 0.0)), v) * ufl.dx))
+    load.scatter_reverse(dolfinx.la.InsertMode.add)
+    load = load.array[:nv]
+    # the vertical facets (flux of x̂ = ±Δy) and their centres
+    ax = rt(lambda x: np.vstack([np.ones_like(x[0]), np.zeros_like(x[0])])).x.array[:nv]
+    vertical = np.abs(ax) > 0.5 * dy
+    safe = np.where(vertical, ax, 1.0)
+    yc = rt(lambda x: np.vstack([x[1], np.zeros_like(x[0])])).x.array[:nv] / safe
+    xc = rt(lambda x: np.vstack([x[0], np.zeros_like(x[0])])).x.array[:nv] / safe
+    # rows whose vertices and their cells' vertices are off the walls (wall dofs dropped)
+    far = vertical & (yc > 0.02) & (yc < 0.04) & (xc > 0.015) & (xc < 0.085)
+    assert far.sum() == 14
+    expected = -(shear_stress(yc + dy / 2) - shear_stress(yc - dy / 2)) / dy * load
+    print(
+        f"\nsimple shear ({rheology}): force {force[far].min():.4f} ..."
+        f" {force[far].max():.4f}, expected {expected[far].min():.4f} ..."
+        f" {expected[far].max():.4f}, relative error"
+        f" {np.abs(force[far] / expected[far] - 1).max():.1e}"
+    )
+    assert np.abs(expected[far]).min() > 10.0  # the body force of the stress gradient
+    np.testing.assert_allclose(force[far], expected[far], rtol=1e-9)
+
+
 def test_material_velocity_extrapolates_across_empty_facets_only():
     """(3b) The strain rate of η sees the grains' velocity, not that of empty-sided facets."""
     from dolfinx import fem
 
-    sol = FEMSolver(scenes.get("set1", [
-        "physics.fluid=none", "physics.collisions=false", *TENSOR, "initial.x0=0.1",
-        "initial.h0=0.03", "geometry.length=0.1", "geometry.height=0.06",
-        "numerics.fem.h=0.01"]))
+    sol = FEMSolver(
+        scenes.get(
+            "set1",
+            [
+                "physics.fluid=none",
+                "physics.collisions=false",
+                *TENSOR,
+                "initial.x0=0.1",
+                "initial.h0=0.03",
+                "geometry.length=0.1",
+                "geometry.height=0.06",
+                "numerics.fem.h=0.01",
+            ],
+        )
+    )
     vs = sol.viscous
     u = fem.Function(sol.V)
     u.interpolate(lambda x: np.vstack([np.zeros_like(x[0]), -2.0 * x[1]]))  # u_y = −2y
@@ -237,8 +359,10 @@ def test_packed_pile_rests_with_hydrostatic_pressure():
     p = sol.p.x.array[: sol._nq]
     packed = sol.c.x.array[: sol._nq] >= 0.99 * sol.c_star
     exact = sol.c_star * sol.gamma * G * (0.1 - y)
-    print(f"\npile: speed {sol.max_speed():.2e} m/s, p error"
-          f" {np.abs(p[packed] / exact[packed] - 1).max():.2e}")
+    print(
+        f"\npile: speed {sol.max_speed():.2e} m/s, p error"
+        f" {np.abs(p[packed] / exact[packed] - 1).max():.2e}"
+    )
     assert sol.max_speed() < 1e-3
     assert packed.sum() == 300
     np.testing.assert_allclose(p[packed], exact[packed], rtol=0.03)
@@ -247,11 +371,24 @@ def test_packed_pile_rests_with_hydrostatic_pressure():
 
 def _heap(slope_deg: float, h: float = 0.01):
     """A packed heap of surface slope θ in the middle of a 0.6 m box (cut cells part filled)."""
-    sol = FEMSolver(scenes.get("set1", [
-        "physics.fluid=none", "physics.collisions=false", *TENSOR, "physics.rheology=mu_i",
-        "numerics.fem.dt=0.0025", "initial.x0=0.1", "initial.h0=0.05",
-        "initial.concentration=0.01", "geometry.length=0.6", "geometry.height=0.2",
-        f"numerics.fem.h={h}"]))
+    sol = FEMSolver(
+        scenes.get(
+            "set1",
+            [
+                "physics.fluid=none",
+                "physics.collisions=false",
+                *TENSOR,
+                "physics.rheology=mu_i",
+                "numerics.fem.dt=0.0025",
+                "initial.x0=0.1",
+                "initial.h0=0.05",
+                "initial.concentration=0.01",
+                "geometry.length=0.6",
+                "geometry.height=0.2",
+                f"numerics.fem.h={h}",
+            ],
+        )
+    )
 
     def fraction(x, y):
         top = 0.06 - np.abs(x - 0.3) * math.tan(math.radians(slope_deg))
@@ -283,11 +420,23 @@ def test_mu_of_i_column_fails_and_spreads_at_2_cm():
     (the column stood on the normal components of its friction, see
     :func:`femgran.fem.viscous.rheology_pressure`).
     """
-    s = scenes.get("set1", [
-        "physics.fluid=none", "physics.collisions=false", *TENSOR, "physics.rheology=mu_i",
-        "initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.8",
-        "numerics.fem.h=0.02", "numerics.fem.dt=0.001", "time.t_end=0.4",
-        "output.paraview=false", "output.png=false"])
+    s = scenes.get(
+        "set1",
+        [
+            "physics.fluid=none",
+            "physics.collisions=false",
+            *TENSOR,
+            "physics.rheology=mu_i",
+            "initial.aspect_ratio=2",
+            "initial.x0=0.1",
+            "geometry.length=0.8",
+            "numerics.fem.h=0.02",
+            "numerics.fem.dt=0.001",
+            "time.t_end=0.4",
+            "output.paraview=false",
+            "output.png=false",
+        ],
+    )
     res = run(s, backend="fem")
     assert res.status == "completed"
     front = res.summary["x_front_final"]
@@ -299,8 +448,7 @@ def test_mu_of_i_column_fails_and_spreads_at_2_cm():
 
 def test_mu_of_i_tends_to_tan_phi_in_slow_creep():
     """(4) μ(I) → μs = tan φ as I → 0: the creeping 20° layer runs at I ≪ I0."""
-    sol = FEMSolver(friction_layer("geometry.gravity_angle=20", *TENSOR,
-                                   "physics.rheology=mu_i"))
+    sol = FEMSolver(friction_layer("geometry.gravity_angle=20", *TENSOR, "physics.rheology=mu_i"))
     for _ in range(120):
         sol.step()
     vs = sol.viscous
@@ -310,8 +458,10 @@ def test_mu_of_i_tends_to_tan_phi_in_slow_creep():
     rate = kinetic.shear_rate(d_cell[packed])
     i_num = kinetic.inertial_number(rate, p[packed], vs.prm["diameter"], sol.gamma)
     mu = kinetic.mu_of_i(i_num, vs.prm["mu_s"], vs.prm["dmu"], vs.prm["i0"])
-    print(f"\nμ(I) creep: speed {sol.max_speed():.2e} m/s, I max {i_num.max():.2e},"
-          f" μ max {mu.max():.5f} (tan φ = {TAN26:.5f})")
+    print(
+        f"\nμ(I) creep: speed {sol.max_speed():.2e} m/s, I max {i_num.max():.2e},"
+        f" μ max {mu.max():.5f} (tan φ = {TAN26:.5f})"
+    )
     assert vs.prm["rheology"] == "mu_i"
     assert i_num.max() < 1e-3 * vs.prm["i0"]
     np.testing.assert_allclose(mu, TAN26, rtol=1e-3)
@@ -327,8 +477,10 @@ def test_frictionless_front_speed_is_unchanged_by_the_viscosity_floor():
         assert res.status == "completed"
         out[name] = res.summary["front_speed_max"]
     free = math.sqrt(2 * G * s.h0)
-    print(f"\nfrictionless u_F: projection {out['projection']:.3f}, tensor + η_min"
-          f" {out['tensor']:.3f}, √(2gh0) = {free:.3f} m/s")
+    print(
+        f"\nfrictionless u_F: projection {out['projection']:.3f}, tensor + η_min"
+        f" {out['tensor']:.3f}, √(2gh0) = {free:.3f} m/s"
+    )
     assert out["tensor"] / free == pytest.approx(1.0, abs=0.10)
     assert out["tensor"] == pytest.approx(out["projection"], rel=0.05)
 
@@ -394,32 +546,65 @@ def test_tensor_form_on_two_ranks_gives_the_serial_answer(tmp_path):
     assert serial[-1]["front"] > 0.11  # the column has started to fail
 
 
+#: μs of the peer solver's μ(I) as inferred in the rung below: Jop, Forterre and Pouliquen's
+#: glass beads, μs = tan 20.9° with Δμ = 0.26, I0 = 0.279.
+PEER_MU_S_ANGLE = 20.9
+
+
 @pytest.mark.slow
 def test_mu_of_i_runout_approaches_the_peer_solver_under_refinement():
     """(7) The a = 2 dry column with μ(I) and the grain-scale floor at h = 2, 1, 0.5 cm.
 
     The rung (DESIGN.md §3.1): the runout converges toward the established incompressible
     solver's 3.89 x0 on identical physics (a prototype of this scheme reached 3.64 / 3.76 /
-    3.80 x0 at 1 / 0.5 / 0.25 cm). FAILS at present: measured (Δt = 1 ms, t = 1 s) runout
-    2.40 / 2.92 / 2.89 x0 — converged (change 0.52, then −0.03 x0 per halving) but 26 % below
-    the peer; u_F 0.63 / 0.92 / 0.97 m/s; the front stops at ≈ 0.6 s (the peer rests at
-    0.60–0.63 s) but surface cells keep settling (max speed 0.28 / 0.11 / 0.07 m/s at 1 s,
-    no time to rest); 28 / 131 / 423 ms per step on 800 / 3200 / 12800 cells (machine
-    shared). Before (η loaded by max(p, overburden)): 2.06 / 1.89 / 1.96 x0, u_F 0.32 m/s.
+    3.80 x0 at 1 / 0.5 / 0.25 cm).
+
+    The μ(I) of the peer (and of the prototype) had μs < tan 26°, inferred: μ(I) ≥ μs, so with
+    μs = tan φ it cannot run out farther than the constant friction tan φ (femgran: 2.58
+    against 2.88 x0 at 1 cm), yet the peer's μ(I) ran out farther than its constant friction
+    (3.89 against 3.45), the prototype's too (3.64 against 3.05); Δμ = 0.26, I0 = 0.279 (the
+    scene's defaults) are Jop et al.'s glass-bead set, whose μs is tan 20.9°
+    (:data:`PEER_MU_S_ANGLE`, given as the species' φ, so the walls' Coulomb friction is tan
+    20.9° too: the peer's bed is no-slip with the bulk μ(I) ≥ μs). The femgran.fem.viscous module
+    docs have the measurements of every candidate difference.
+
+    FAILS at present (Δt = 1 ms, t = 1 s), on convergence: runout 2.87 / 3.42 / 4.03 x0 at
+    2 / 1 / 0.5 cm (+0.55, then +0.61 x0 per halving; 4 % above the peer at 0.5 cm), u_F
+    0.77 / 1.05 / 1.14 m/s, the front at rest from ≈ 0.6 s as the peer's (0.60–0.63 s), surface
+    cells still settling at 1 s (max speed 0.31 / 0.09 / 0.04 m/s); 18 / 83 / 333 s per run
+    (loaded). With μs = tan 26° (this test before): 2.40 / 2.58 / 2.89 x0, u_F 0.64 / 0.82 /
+    0.98 m/s, 26 % below the peer and not converged either (+0.18, +0.31 x0 per halving; the
+    2.92 x0 at 1 cm written here before is not reproduced on d89f4f0 nor on ae12ee8, which
+    wrote it). Before (η loaded by max(p, overburden)): 2.06 / 1.89 / 1.96 x0, u_F 0.32 m/s.
     """
     out = []
     for h in (0.02, 0.01, 0.005):
-        s = scenes.get("set1", [
-            "physics.fluid=none", "physics.collisions=false", *TENSOR, "physics.rheology=mu_i",
-            "initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.8",
-            f"numerics.fem.h={h}", "numerics.fem.dt=0.001", "time.t_end=1.0",
-            "output.paraview=false", "output.png=false"])
+        s = scenes.get(
+            "set1",
+            [
+                "physics.fluid=none",
+                "physics.collisions=false",
+                *TENSOR,
+                "physics.rheology=mu_i",
+                f"species[0].friction_angle={PEER_MU_S_ANGLE}",
+                "initial.aspect_ratio=2",
+                "initial.x0=0.1",
+                "geometry.length=0.8",
+                f"numerics.fem.h={h}",
+                "numerics.fem.dt=0.001",
+                "time.t_end=1.0",
+                "output.paraview=false",
+                "output.png=false",
+            ],
+        )
         res = run(s, backend="fem")
         assert res.status == "completed"
         sm = res.summary
         out.append((h, sm["runout"], sm["front_speed_max"], sm["time_to_rest"]))
-        print(f"\nh = {h} m: runout {sm['runout']:.3f} x0, u_F {sm['front_speed_max']:.3f} m/s,"
-              f" rest at {sm['time_to_rest']} s, wall {sm['wall_time_s']:.0f} s")
+        print(
+            f"\nh = {h} m: runout {sm['runout']:.3f} x0, u_F {sm['front_speed_max']:.3f} m/s,"
+            f" rest at {sm['time_to_rest']} s, wall {sm['wall_time_s']:.0f} s"
+        )
     runouts = [r for _, r, _, _ in out]
     assert abs(runouts[2] - runouts[1]) < abs(runouts[1] - runouts[0])
     assert runouts[2] == pytest.approx(3.89, rel=0.10)
