@@ -135,8 +135,15 @@ from femgran.meshing import channel_spec, structured_counts
 from femgran.model import mixture_errors
 from femgran.scene import Scene, SceneError
 
-__all__ = ["FEMSolver", "SubSolveFailed", "check_supported", "viscous_rheology", "SUBSTEPS",
-           "TOL_VELOCITY", "MAX_ITERATIONS"]
+__all__ = [
+    "FEMSolver",
+    "SubSolveFailed",
+    "check_supported",
+    "viscous_rheology",
+    "SUBSTEPS",
+    "TOL_VELOCITY",
+    "MAX_ITERATIONS",
+]
 
 #: Convergence of the donor-direction iterations of step (xi): velocity change (m/s).
 TOL_VELOCITY = 1.0e-3
@@ -163,8 +170,13 @@ SUBSTEPS: dict[str, tuple[str, dict]] = {
     # number of ranks
     "predictor": (
         "femgran_predictor_",
-        {"ksp_type": "bcgs", "pc_type": "jacobi", "ksp_rtol": 1.0e-12, "ksp_atol": 1.0e-30,
-         "ksp_max_it": 2000},
+        {
+            "ksp_type": "bcgs",
+            "pc_type": "jacobi",
+            "ksp_rtol": 1.0e-12,
+            "ksp_atol": 1.0e-30,
+            "ksp_max_it": 2000,
+        },
     ),
     "packing": ("femgran_packing_", {}),  # over femgran.fem.lcp.DEFAULT_OPTIONS
     # over femgran.fem.lcp.DEFAULT_OPTIONS; the link chains' reduced systems factor faster in
@@ -177,8 +189,14 @@ SUBSTEPS: dict[str, tuple[str, dict]] = {
     # the exact 2×2 per-facet inverse (a shell PC), stopping on the true residual as the FV's
     "fluid_predictor": (
         "femgran_fluid_predictor_",
-        {"ksp_type": "bcgs", "ksp_pc_side": "right", "ksp_norm_type": "unpreconditioned",
-         "ksp_rtol": 1.0e-12, "ksp_atol": 1.0e-30, "ksp_max_it": 2000},
+        {
+            "ksp_type": "bcgs",
+            "ksp_pc_side": "right",
+            "ksp_norm_type": "unpreconditioned",
+            "ksp_rtol": 1.0e-12,
+            "ksp_atol": 1.0e-30,
+            "ksp_max_it": 2000,
+        },
     ),
     # the joint (p0, p) VI (femgran.fem.fluid), over femgran.fem.lcp.DEFAULT_OPTIONS
     "fluid_pressure": ("femgran_fluid_pressure_", {}),
@@ -238,20 +256,27 @@ def check_supported(scene: Scene) -> None:
     errors += _mesh_errors(scene)
     num = scene.numerics.fem
     if num.element != "rt0-dg0":
-        errors.append(
-            f"numerics.fem.element: only 'rt0-dg0' is implemented, got {num.element!r}")
+        errors.append(f"numerics.fem.element: only 'rt0-dg0' is implemented, got {num.element!r}")
     if num.transport != "donor":
+        errors.append(f"numerics.fem.transport: only 'donor' is implemented, got {num.transport!r}")
+    if scene.boundary.solid_wall == "no-slip" and (
+        not viscous_rheology(scene)
+        or scene.physics.coulomb != "tensor"
+        or scene.geometry.mesh == "unstructured"
+    ):
         errors.append(
-            f"numerics.fem.transport: only 'donor' is implemented, got {num.transport!r}")
-    if scene.boundary.solid_wall == "no-slip":
-        errors.append(
-            "boundary.solid_wall: 'no-slip' needs the friction projection, not in the fem"
-            " backend yet; use --set boundary.solid_wall=free-slip"
+            "boundary.solid_wall: 'no-slip' runs only with the tensor form's viscous step on"
+            " the structured channel in the fem backend (--set physics.coulomb=tensor --set"
+            " numerics.fem.friction=regularised); or use --set boundary.solid_wall=free-slip"
         )
     # the thesis's component form runs as the projection along the mesh links or, regularised,
     # as the lab-frame viscous step (femgran.fem.viscous); the tensor form only regularised
-    if (sp is not None and any(wall_friction(scene)) and not viscous_rheology(scene)
-            and scene.geometry.mesh != "unstructured"):  # triangles: _mesh_errors
+    if (
+        sp is not None
+        and any(wall_friction(scene))
+        and not viscous_rheology(scene)
+        and scene.geometry.mesh != "unstructured"
+    ):  # triangles: _mesh_errors
         if scene.physics.coulomb != "thesis":
             errors.append(
                 f"physics.coulomb: the fem backend's friction projection is the thesis's"
@@ -267,8 +292,7 @@ def check_supported(scene: Scene) -> None:
             )
         elif not isinstance(opts, dict):
             errors.append(
-                f"numerics.fem.petsc_options.{key}: must be a table of PETSc options, got"
-                f" {opts!r}"
+                f"numerics.fem.petsc_options.{key}: must be a table of PETSc options, got {opts!r}"
             )
     if errors:
         raise SceneError(errors, scene.name)
@@ -294,22 +318,27 @@ def _mesh_errors(scene: Scene) -> list[str]:
         return errors
     what = "the fem backend on triangles (geometry.mesh = 'unstructured')"
     if scene.physics.fluid in MOVING_FLUIDS:
-        errors.append(f"physics.fluid: {scene.physics.fluid!r} does not run in {what}; use"
-                      " physics.fluid=none or buoyancy, or geometry.mesh=quad")
+        errors.append(
+            f"physics.fluid: {scene.physics.fluid!r} does not run in {what}; use"
+            " physics.fluid=none or buoyancy, or geometry.mesh=quad"
+        )
     if scene.physics.collisions:
-        errors.append(f"physics.collisions: the collisional stress does not run in {what}; use"
-                      " --set physics.collisions=false")
+        errors.append(
+            f"physics.collisions: the collisional stress does not run in {what}; use"
+            " --set physics.collisions=false"
+        )
     if len(effective_species(scene)) > 1:
-        errors.append(f"species: several species do not run in {what}; use one species, or"
-                      " geometry.mesh=quad")
+        errors.append(
+            f"species: several species do not run in {what}; use one species, or geometry.mesh=quad"
+        )
     if scene.physics.friction and not viscous_rheology(scene):
         errors.append(
             f"numerics.fem.friction: the friction projection acts on the links of the"
             f" structured grid, not in {what}; use --set physics.coulomb=tensor --set"
-            " numerics.fem.friction=regularised (or physics.friction=false)")
+            " numerics.fem.friction=regularised (or physics.friction=false)"
+        )
     if g.rotation != 0:
-        errors.append(f"geometry.rotation: {what} runs unrotated only; use"
-                      " geometry.rotation=0")
+        errors.append(f"geometry.rotation: {what} runs unrotated only; use geometry.rotation=0")
     return errors
 
 
@@ -470,8 +499,7 @@ class FEMSolver:
         self.scale = fem.Function(Q)  # Δt/|K|: LCP rows in fractions of c* per step
         self._dt_c = fem.Constant(self.mesh, PETSc.ScalarType(self.dt))  # Δt in the forms
         self._u_out = fem.Function(V)  # the velocity the transport uses (Courant number)
-        self.c.interpolate(
-            lambda x: initial_fractions(self.scene, *self._channel_points(x))[0])
+        self.c.interpolate(lambda x: initial_fractions(self.scene, *self._channel_points(x))[0])
         self._work_v = fem.Function(V)
         self._p_work = fem.Function(Q)
         self._P1 = P1
@@ -490,12 +518,19 @@ class FEMSolver:
         imap = Q.dofmap.index_map
         cell = fem.Function(Q)
         cell.x.array[:] = imap.local_to_global(
-            np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32))
+            np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
+        )
         self._cell_number = cell
-        self.f_cell_from = fem.form(terms.facet_probe(
-            ufl.conditional(positive, cell("+"), cell("-")), v, ones, n, m, exterior=cell))
-        self.f_cell_to = fem.form(terms.facet_probe(
-            ufl.conditional(positive, cell("-"), cell("+")), v, ones, n, m, exterior=cell))
+        self.f_cell_from = fem.form(
+            terms.facet_probe(
+                ufl.conditional(positive, cell("+"), cell("-")), v, ones, n, m, exterior=cell
+            )
+        )
+        self.f_cell_to = fem.form(
+            terms.facet_probe(
+                ufl.conditional(positive, cell("-"), cell("+")), v, ones, n, m, exterior=cell
+            )
+        )
         self.f_mass_geometric = fem.form(ufl.inner(uu, v) * m.dx_vertex)
         psi = ufl.TestFunction(self._P1)
         self.f_g_vertex = fem.form(ufl.inner(self.G, psi) * m.dx_vertex)
@@ -509,13 +544,15 @@ class FEMSolver:
         elif self.simplex:
             self.f_momentum = fem.form(terms.momentum_transport_simplex(uu, v, self.G, n, m))
         else:
-            self.f_momentum = fem.form(terms.momentum_transport(
-                uu, v, self.g_centre, self.g_vertex, self.x_centre, n, m))
+            self.f_momentum = fem.form(
+                terms.momentum_transport(uu, v, self.g_centre, self.g_vertex, self.x_centre, n, m)
+            )
         weights = terms.side_weights(c, self.u_k, n, self.c_star, PACKED)
         room = (self.c_star - c) / (self.c_star * self._dt_c)
         self.f_packing = fem.form(terms.packing_operator(pp, q, self.D, weights, self.scale, n, m))
         self.f_packing_rhs = fem.form(
-            terms.packing_rhs(self.u_hat, q, weights, room, self.scale, n, m))
+            terms.packing_rhs(self.u_hat, q, weights, room, self.scale, n, m)
+        )
         self.f_outflow = fem.form(terms.donor_outflow(c, self.u, q, n, m))
         self.f_out_rate = fem.form(terms.outflow_rate(self._u_out, q, n, m))
         self.f_divergence = fem.form(ufl.div(uu) * q * m.dx)
@@ -585,18 +622,26 @@ class FEMSolver:
         x = msh.geometry.x[:, :2]
         cells = x[msh.geometry.dofmaps[0]]
         a, b, c = cells[:, 0], cells[:, 1], cells[:, 2]
-        d = 2.0 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1])
-                   + c[:, 0] * (a[:, 1] - b[:, 1]))
+        d = 2.0 * (
+            a[:, 0] * (b[:, 1] - c[:, 1])
+            + b[:, 0] * (c[:, 1] - a[:, 1])
+            + c[:, 0] * (a[:, 1] - b[:, 1])
+        )
         aa, bb, cc = (np.einsum("ij,ij->i", z, z) for z in (a, b, c))
-        centre = np.column_stack([
-            (aa * (b[:, 1] - c[:, 1]) + bb * (c[:, 1] - a[:, 1]) + cc * (a[:, 1] - b[:, 1])) / d,
-            (aa * (c[:, 0] - b[:, 0]) + bb * (a[:, 0] - c[:, 0]) + cc * (b[:, 0] - a[:, 0])) / d,
-        ])
+        centre = np.column_stack(
+            [
+                (aa * (b[:, 1] - c[:, 1]) + bb * (c[:, 1] - a[:, 1]) + cc * (a[:, 1] - b[:, 1]))
+                / d,
+                (aa * (c[:, 0] - b[:, 0]) + bb * (a[:, 0] - c[:, 0]) + cc * (b[:, 0] - a[:, 0]))
+                / d,
+            ]
+        )
         by_dof = np.empty_like(centre)
         by_dof[Q.dofmap.list[:, 0]] = centre
         # unit normal of every facet in its dof direction (from → to): RT dofs of e_x, e_y
-        normal = np.column_stack([self._flux_of((1.0, 0.0), snap=False),
-                                  self._flux_of((0.0, 1.0), snap=False)])[:nv]
+        normal = np.column_stack(
+            [self._flux_of((1.0, 0.0), snap=False), self._flux_of((0.0, 1.0), snap=False)]
+        )[:nv]
         normal /= self.length[:nv, None]
         frm, to = self._sides_cells
         dist = np.einsum("ij,ij->i", by_dof[to] - by_dof[frm], normal)
@@ -606,12 +651,10 @@ class FEMSolver:
         centroid[Q.dofmap.list[:, 0]] = cells.mean(axis=1)
         floor = 0.1 * np.einsum("ij,ij->i", centroid[to] - centroid[frm], normal)
         floored = inner & (dist < floor)
-        self.two_point_floored = self.comm.allreduce(int(np.count_nonzero(floored)),
-                                                     op=MPI.SUM)
+        self.two_point_floored = self.comm.allreduce(int(np.count_nonzero(floored)), op=MPI.SUM)
         dist = np.where(floored, floor, dist)
         mid = self._flux_of_field(lambda x: x[:2])[:nv] / self.length[:nv]  # x_mid·n_e
-        half = np.clip(mid - np.einsum("ij,ij->i", by_dof[frm], normal), 0.05 * dist,
-                       0.95 * dist)
+        half = np.clip(mid - np.einsum("ij,ij->i", by_dof[frm], normal), 0.05 * dist, 0.95 * dist)
         halves = []
         for part in (half, dist - half):
             self._work_v.x.array[:nv] = np.where(inner, part, 0.5) / self.length[:nv]
@@ -638,9 +681,19 @@ class FEMSolver:
 
     def _build_friction(self, facet_tags) -> None:
         prefix, opts = _options(self.scene, "friction")
-        self.friction = LinkFriction(self._P1, self.V, self.bc, self.m, facet_tags,
-                                     self.tan_phi, self.tan_phi_wall, prefix, opts,
-                                     tol=FRICTION_TOL * TOL_VELOCITY, frame=self.frame)
+        self.friction = LinkFriction(
+            self._P1,
+            self.V,
+            self.bc,
+            self.m,
+            facet_tags,
+            self.tan_phi,
+            self.tan_phi_wall,
+            prefix,
+            opts,
+            tol=FRICTION_TOL * TOL_VELOCITY,
+            frame=self.frame,
+        )
         self._build_overburden()
         self._u_fric = fem.Function(self.V)
 
@@ -650,16 +703,25 @@ class FEMSolver:
         num = scene.numerics.fem
         eta_min = num.viscosity_floor
         if eta_min is None:  # grain scale ρ √g d^(3/2) with the packed bulk density
-            eta_min = float(viscosity_floor(self.gamma * self.c_star, sp.diameter,
-                                            scene.physics.gravity))
+            eta_min = float(
+                viscosity_floor(self.gamma * self.c_star, sp.diameter, scene.physics.gravity)
+            )
         params = {
             "coulomb": scene.physics.coulomb,
-            "mu_s": self.tan_phi, "mu_wall": self.tan_phi_wall,
+            "mu_s": self.tan_phi,
+            "mu_wall": self.tan_phi_wall,
             "rheology": scene.physics.rheology if self.tan_phi > 0 else "coulomb",
-            "dmu": scene.physics.mu_i.dmu, "i0": scene.physics.mu_i.i0,
-            "diameter": sp.diameter, "grain_density": self.gamma, "c_star": self.c_star,
-            "eta_min": eta_min, "eta_max": num.viscosity_cap, "delta": num.sign_width,
-            "h": self.spec.h, "dt": self.dt,
+            "dmu": scene.physics.mu_i.dmu,
+            "i0": scene.physics.mu_i.i0,
+            "diameter": sp.diameter,
+            "grain_density": self.gamma,
+            "c_star": self.c_star,
+            "eta_min": eta_min,
+            "eta_max": num.viscosity_cap,
+            "delta": num.sign_width,
+            "h": self.spec.h,
+            "dt": self.dt,
+            "wall": scene.boundary.solid_wall,
         }
         prefix, opts = _options(scene, "rheology")
         self.viscous = ViscousStep(self.V, self.bc, self.m, facet_tags, params, prefix, opts)
@@ -673,8 +735,9 @@ class FEMSolver:
         counts = structured_counts(self.spec)
         dy = self.spec.height / counts["ny"]
         row = np.clip((self._xc[:, 1] / dy).astype(np.int64), 0, counts["ny"] - 1)
-        self._overburden = Overburden(self.bins.index, row, (counts["nx"], counts["ny"]), dy,
-                                      self.comm)
+        self._overburden = Overburden(
+            self.bins.index, row, (counts["nx"], counts["ny"]), dy, self.comm
+        )
         self._dy = dy
         self._half_dy = 0.5 * dy  # centre to base of a cell (m)
         self._weight_g = -self.weight_gy  # |g| of the weight along the rows (m/s²)
@@ -708,9 +771,11 @@ class FEMSolver:
         wm = ufl.max_value(ufl.dot(n("-"), up), 0.0)
         m = self.m
         self.f_above = fem.form((wp * self.c("-") * q("+") + wm * self.c("+") * q("-")) * m.dS)
-        self._up_length = self._assemble(fem.form(
-            (wp * q("+") + wm * q("-")) * m.dS + ufl.max_value(ufl.dot(n, up), 0.0) * q * m.ds
-        ))[:nq]
+        self._up_length = self._assemble(
+            fem.form(
+                (wp * q("+") + wm * q("-")) * m.dS + ufl.max_value(ufl.dot(n, up), 0.0) * q * m.ds
+            )
+        )[:nq]
 
     def _bed_load(self, c: np.ndarray) -> np.ndarray:
         """The weight above the owned bed vertices on triangles, as a normal stress (Pa).
@@ -723,8 +788,10 @@ class FEMSolver:
         front) and quasi-static. The viscous step loads the bed by the larger of it and
         p + the half cell's weight.
         """
-        weight = self.bins.integrate(self.gamma * c * self._weight_g
-                                     * self.vol.x.array[: self._nq]) / self.bins.dx
+        weight = (
+            self.bins.integrate(self.gamma * c * self._weight_g * self.vol.x.array[: self._nq])
+            / self.bins.dx
+        )
         vx = channel_coordinates(self.viscous.vertex_x, self.frame)[:, 0]
         index = np.clip((vx / self.bins.dx).astype(np.int64), 0, self.bins.n - 1)
         return weight[index]
@@ -743,12 +810,17 @@ class FEMSolver:
         c = self.c.x.array[: self._nq]
         rho_g = self.gamma * c * (-self.weight_gy)
         if self.viscous is not None and self.simplex:
-            return rheology_pressure(p_owned, self._cells_above(),
-                                     self.gamma * c * self._weight_g, 2.0 * self._half_dy,
-                                     self.c_star)
+            return rheology_pressure(
+                p_owned,
+                self._cells_above(),
+                self.gamma * c * self._weight_g,
+                2.0 * self._half_dy,
+                self.c_star,
+            )
         if self.viscous is not None:
-            return rheology_pressure(p_owned, cell_above(self._overburden, c), rho_g,
-                                     self._dy, self.c_star)
+            return rheology_pressure(
+                p_owned, cell_above(self._overburden, c), rho_g, self._dy, self.c_star
+            )
         return np.maximum(p_owned, self._overburden(rho_g))
 
     # ------------------------------------------------------------------------------------------
@@ -897,8 +969,13 @@ class FEMSolver:
             "h": self.spec.h,
             "grid": grid,
             "ranks": self.comm.size,
-            "friction": ("projection" if self.friction is not None
-                         else "regularised" if self.viscous is not None else "none"),
+            "friction": (
+                "projection"
+                if self.friction is not None
+                else "regularised"
+                if self.viscous is not None
+                else "none"
+            ),
             "coulomb": self.scene.physics.coulomb,
             "rotation": self.scene.geometry.rotation,
         }
@@ -941,11 +1018,20 @@ class FEMSolver:
             rejected = time.perf_counter() - t0  # the attempt's work, redone as two halves
             if level >= self.scene.numerics.fem.max_halvings:
                 if isinstance(exc, SubSolveFailed):
-                    raise SolverDiverged(f"{exc.detail}, even at Δt/{2**level}", exc.t,
-                                         exc.step, exc.field, exc.where) from None
+                    raise SolverDiverged(
+                        f"{exc.detail}, even at Δt/{2**level}",
+                        exc.t,
+                        exc.step,
+                        exc.field,
+                        exc.where,
+                    ) from None
                 raise SolverDiverged(
                     f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
-                    self.t, self.n, "c", exc.cell) from None
+                    self.t,
+                    self.n,
+                    "c",
+                    exc.cell,
+                ) from None
             self._restore(state)
             first = self._advance(0.5 * dt, level + 1)
             n = self.n
@@ -964,8 +1050,16 @@ class FEMSolver:
     def _save(self):
         """The state a step changes, to redo it as two half steps (Courant halving)."""
         fluid = self.fluid.save() if self.fluid is not None else None
-        return (self.c.x.array.copy(), self.u.x.array.copy(), self.p.x.array.copy(),
-                self._c_sides, self._lam, self.t, self.n, fluid)
+        return (
+            self.c.x.array.copy(),
+            self.u.x.array.copy(),
+            self.p.x.array.copy(),
+            self._c_sides,
+            self._lam,
+            self.t,
+            self.n,
+            fluid,
+        )
 
     def _restore(self, state) -> None:
         """Go back to a state from :meth:`_save`."""
@@ -982,8 +1076,9 @@ class FEMSolver:
         """
         self._u_out.x.array[:] = U
         rate = self._assemble(self.f_out_rate)[: self._nq]
-        courant = np.where(c_old[: self._nq] > 0, self.dt * rate / self.vol.x.array[: self._nq],
-                           0.0)
+        courant = np.where(
+            c_old[: self._nq] > 0, self.dt * rate / self.vol.x.array[: self._nq], 0.0
+        )
         worst = self._max(courant, initial=0.0)
         if worst > 1.0 + 1e-9:
             raise _CourantExceeded(worst, self._where(courant, np.argmax))
@@ -1010,8 +1105,7 @@ class FEMSolver:
         lam = self._lam
         friction, viscous = self.friction, self.viscous
         if friction is not None or viscous is not None:
-            half_weight = (self.gamma * self.c.x.array[: self._nq] * self._weight_g
-                           * self._half_dy)
+            half_weight = self.gamma * self.c.x.array[: self._nq] * self._weight_g * self._half_dy
             p_load = self._friction_pressure(pk)
         if friction is not None:
             friction.set_masses((self.inner / mass)[: self._nv])
@@ -1023,21 +1117,24 @@ class FEMSolver:
                 tf = time.perf_counter()
                 gp = self._correction(pk)
                 self._u_fric.x.array[:] = U0 + gp
-                lam, res = friction.project(self._u_fric.x.petsc_vec,
-                                            friction.link_load(p_load, half_weight), self.dt, lam)
+                lam, res = friction.project(
+                    self._u_fric.x.petsc_vec, friction.link_load(p_load, half_weight), self.dt, lam
+                )
                 if not res.converged:
                     raise SubSolveFailed(
                         f"friction projection not converged: natural residual {res.error:.2e}"
                         f" m/s after {res.iterations} SNES VI iterations (reason {res.reason})",
-                        self.t, self.n, "friction")
+                        self.t,
+                        self.n,
+                        "friction",
+                    )
                 self._u_fric.x.scatter_forward()
                 us = self._u_fric.x.array - gp  # the friction impulse, without the pressure
                 info.friction_iterations += res.iterations
                 tim["friction"] += time.perf_counter() - tf
             if viscous is not None:  # the tensor form: implicit viscous step, η of the iterate
                 tf = time.perf_counter()
-                us = self._viscous_step(U0, uk, pk, p_load, half_weight, mass,
-                                        k <= self.picard)
+                us = self._viscous_step(U0, uk, pk, p_load, half_weight, mass, k <= self.picard)
                 info.friction_iterations += 1
                 tim["friction"] += time.perf_counter() - tf
             self.u_hat.x.array[:] = us  # the LCP's predicted velocity
@@ -1056,8 +1153,13 @@ class FEMSolver:
         t2 = time.perf_counter()
         tim["pressure"] = t2 - t1 - tim["friction"]
         # (viii) donor-cell transport with the corrected velocities
-        old = (self.c.x.array.copy(), self.u.x.array.copy(), self.p.x.array.copy(), sides,
-               self._lam)
+        old = (
+            self.c.x.array.copy(),
+            self.u.x.array.copy(),
+            self.p.x.array.copy(),
+            sides,
+            self._lam,
+        )
         # facets with (almost) no material on either side carry no momentum: reset them, or
         # massless velocities grow without bound; a facet with material on one side keeps its
         # velocity (the upper half of a falling top cell moves with it), as in the FV scheme
@@ -1128,13 +1230,13 @@ class FEMSolver:
         self.ksp.solve(self._rhs, self._sol)
         reason = self.ksp.getConvergedReason()
         if reason < 0:
-            raise SolverDiverged(f"momentum predictor: KSP diverged (reason {reason})",
-                                 self.t, self.n, "u")
+            raise SolverDiverged(
+                f"momentum predictor: KSP diverged (reason {reason})", self.t, self.n, "u"
+            )
         self.u_hat.x.array[:nv] = self._sol.getArray(readonly=True)
         self.u_hat.x.scatter_forward()
 
-    def _viscous_step(self, U0, uk, pk, p_load, half_weight, mass, update: bool
-                      ) -> np.ndarray:
+    def _viscous_step(self, U0, uk, pk, p_load, half_weight, mass, update: bool) -> np.ndarray:
         """(M/Δt + K(η) + W(β)) (U + G p) = M (Û + G p)/Δt.
 
         The pressure correction G p = D Bᵀp of the last iterate is added before and removed
@@ -1168,8 +1270,9 @@ class FEMSolver:
             self.viscous.update(self._u_fric, p_load, c, half_weight, m_dt, p_wall, p_bed)
         sol, reason = self.viscous.solve(m_dt * (U0 + gp)[:nv])
         if reason < 0:
-            raise SolverDiverged(f"viscous step: KSP diverged (reason {reason})",
-                                 self.t, self.n, "u")
+            raise SolverDiverged(
+                f"viscous step: KSP diverged (reason {reason})", self.t, self.n, "u"
+            )
         self._u_fric.x.array[:nv] = sol
         self._u_fric.x.scatter_forward()
         us = self._u_fric.x.array - gp
@@ -1190,13 +1293,17 @@ class FEMSolver:
         # cells with no donor weight beside them cannot carry pressure: held at p = 0
         candidates = L.getDiagonal().getArray(readonly=True) > 0.0
         p_owned = p_owned.copy()
-        res = self.lcp.solve(p_owned, np.zeros_like(p_owned),
-                             np.where(candidates, PETSc.INFINITY, 0.0))
+        res = self.lcp.solve(
+            p_owned, np.zeros_like(p_owned), np.where(candidates, PETSc.INFINITY, 0.0)
+        )
         if not res.converged:
             raise SubSolveFailed(
                 f"packing complementarity not reached: error {res.error:.2e} after"
                 f" {res.iterations} SNES VI iterations (reason {res.reason})",
-                self.t, self.n, "p")
+                self.t,
+                self.n,
+                "p",
+            )
         return U_hat + self._correction(p_owned), p_owned, res.iterations
 
     def _correction(self, p_owned: np.ndarray) -> np.ndarray:
@@ -1215,8 +1322,11 @@ class FEMSolver:
     # -- checks ---------------------------------------------------------------------------------
     def _check(self) -> None:
         nq, nv = self._nq, self._nv
-        for name, arr in (("c", self.c.x.array[:nq]), ("u", self.u.x.array[:nv]),
-                          ("p", self.p.x.array[:nq])):
+        for name, arr in (
+            ("c", self.c.x.array[:nq]),
+            ("u", self.u.x.array[:nv]),
+            ("p", self.p.x.array[:nq]),
+        ):
             bad = self.comm.allreduce(int(np.count_nonzero(~np.isfinite(arr))), op=MPI.SUM)
             if bad:
                 raise SolverDiverged(f"{bad} non-finite values", self.t, self.n, name)
@@ -1225,16 +1335,30 @@ class FEMSolver:
         if hi - self.c_star > BOUNDS_TOL * self.c_star:
             raise SolverDiverged(
                 f"volume fraction {hi:.4f} above the packing c* = {self.c_star:g} beyond"
-                f" {BOUNDS_TOL:.0%}", self.t, self.n, "c", self._where(c, np.argmax))
+                f" {BOUNDS_TOL:.0%}",
+                self.t,
+                self.n,
+                "c",
+                self._where(c, np.argmax),
+            )
         if lo < -BOUNDS_TOL * self.c_star:
             raise SolverDiverged(
                 f"negative volume fraction {lo:.3g} (time step too large for the donor-cell"
-                " transport?)", self.t, self.n, "c", self._where(c, np.argmin))
+                " transport?)",
+                self.t,
+                self.n,
+                "c",
+                self._where(c, np.argmin),
+            )
         ke, released = self.kinetic_energy(), self._pe0 - self.potential_energy()
         if ke > released + ENERGY_TOL * self._energy_scale:
             raise SolverDiverged(
                 f"energy growth: kinetic energy {ke:.4g} J/m exceeds the potential energy"
-                f" released {released:.4g} J/m", self.t, self.n, "u")
+                f" released {released:.4g} J/m",
+                self.t,
+                self.n,
+                "u",
+            )
 
     def _where(self, values: np.ndarray, pick) -> str:
         """Centre of the cell where ``pick`` (argmax/argmin) is reached, over all ranks."""

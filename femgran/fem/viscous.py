@@ -58,6 +58,12 @@ weight of the half cell between the cell centres and the bed at the bed). The so
 the walls by max(p, overburden) — the weight above is the bed's normal stress — and η by
 :func:`rheology_pressure`.
 
+**No-slip walls** (``boundary.solid_wall = "no-slip"``, the established μ(I) solvers' bed):
+the same boundary term with β = η(γ̇_w)/(Δn/2), the bulk law's viscosity at the wall shear
+rate γ̇_w = |u_t|/(Δn/2) of the wall-adjacent velocity half a cell from the resting wall
+(:meth:`ViscousStep._no_slip`), loaded as the Coulomb walls. Under refinement it converges
+where the Coulomb bed's rate-independent slip does not (the runout table below).
+
 **The pressure of η.** p in η is p_η = max(p, ½ ρ|g|Δy (1 − c_above/c*)):
 the LCP's packing pressure, or in a loose surface cell the weight of its own grains. Loading
 η by the overburden (the weight above), as the friction projection does, holds the
@@ -93,23 +99,29 @@ max(p, ½ ρ|g|Δy) (this module's load without the exposure factor: 2.92 x0, a 
 reproduced since: 2.58, see below).
 
 **The runout against the peer solver (measured on d89f4f0, DESIGN.md §3.1 item 3).** The dry
-a = 2 column of the slow rung in tests/fem/test_tensor_rheology.py (μ(I), Δμ = 0.26,
-I0 = 0.279, Δt = 1 ms, runout in x0 at t = 1 s), one change at a time; the command is the
-test's, ``femgran run set1 --backend fem --set physics.fluid=none --set
-physics.collisions=false --set physics.coulomb=tensor --set numerics.fem.friction=regularised
---set physics.rheology=mu_i --set initial.aspect_ratio=2 --set initial.x0=0.1 --set
-geometry.length=0.8 --set numerics.fem.h=H --set numerics.fem.dt=0.001 --set time.t_end=1.0``
-plus the ``--set`` of the row; the rows without one patched the named function for the run:
+a = 2 column of the slow rung in tests/fem/test_tensor_rheology.py (Δt = 1 ms, runout in x0 at
+t = 1 s), one change at a time from the scene's μ(I) (μs = tan φ = tan 26°, Δμ = 0.26,
+I0 = 0.279) and Coulomb walls (tan φ_w = tan φ); the command is ``femgran run set1 --backend
+fem --set physics.fluid=none --set physics.collisions=false --set physics.coulomb=tensor --set
+numerics.fem.friction=regularised --set physics.rheology=mu_i --set initial.aspect_ratio=2
+--set initial.x0=0.1 --set geometry.length=0.8 --set numerics.fem.h=H --set
+numerics.fem.dt=0.001 --set time.t_end=1.0`` plus the ``--set`` of the row; the other rows
+patched the named function for the run. "Bed as the bulk" is the peer's no-slip bed: β of the
+bed vertices in :meth:`ViscousStep.update` replaced by 2η_w/h, η_w = fill_v clip(μ(I_w) p_w/
+√(γ̇_w² + δ²), η_min, η_max) with γ̇_w = 2|u_t|/h (the bottom row's velocity at h/2 over a
+resting bed), I_w from γ̇_w and the bed load p_w, μ_w = μs with constant friction; the side
+walls kept their Coulomb term. "Lagrée" is the μ(I) of Lagrée, Staron and Popinet (2011, the
+Gerris column collapses): μs = 0.32 (``species[0].friction_angle=17.745``), Δμ = 0.28, I0 = 0.4
+(``physics.mu_i.dmu=0.28``, ``physics.mu_i.i0=0.4``).
 
 ======================================================== ====== ====== ======
 change                                                   2 cm   1 cm   0.5 cm
 ======================================================== ====== ====== ======
-none: μs = tan φ = tan 26°                               2.40   2.58   2.89
+none                                                     2.40   2.58   2.89
 η loaded by p alone (:func:`rheology_pressure` → p)      2.29   2.54   -
-bed as the bulk: no-slip, τ_w = η(γ̇_w) γ̇_w with          2.56   2.55   -
-γ̇_w = 2 u_t/Δy, μ(I_w), floor and vertex fill
+bed as the bulk                                          2.56   2.55   -
 bed Coulomb with μ(I_w) instead of tan φ_w               2.37   -      -
-left wall frictionless (loaded by max(p, overburden))   2.45   2.64   -
+left wall frictionless (loaded by max(p, overburden))    2.45   2.64   -
 |γ̇| = √(2 D:D) instead of 2√|det D|                      2.34   2.55   -
 deviatoric operator (FORMS: dev sym)                     -      2.33   -
 strain of the RT velocity (no :meth:`material_velocity`) 2.47   2.56   -
@@ -117,21 +129,28 @@ no fill mixing (η unscaled where c > 1e-3 c*)            2.15   -      -
 I with the bulk density γ c* instead of γ                2.42   -      -
 Δt = 2.5 ms                                              -      2.61   -
 the viscous solve by MUMPS instead of PETSc's LU         -      2.58   -
-no momentum transport (μs = tan 20.9°, against 2.87)     2.65   -      -
 constant friction (``physics.rheology=coulomb``)         2.49   2.88   3.37
+constant friction, bed as the bulk                       2.80   3.07   -
 μs = tan 20.9° (``species[0].friction_angle=20.9``)      2.87   3.42   4.03
+μs = tan 20.9°, no momentum transport                    2.65   -      -
+μs = tan 20.9°, bed as the bulk                          3.02   3.09   3.12
+Lagrée                                                   3.45   4.34   -
+Lagrée, bed as the bulk                                  3.54   3.61   3.68
+Lagrée, ``boundary.solid_wall=no-slip`` (every wall)     3.53   3.60   3.67
 ======================================================== ====== ====== ======
 
-The stress magnitude is right (τ_xy = μ p in simple shear to 5e-12, test (3a)), and no choice
-of the scheme moves the runout at 2 or 1 cm by more than 0.25 x0. The parameter μs does: since
-μ(I) ≥ μs, μ(I) with μs = tan φ cannot run out farther than the constant friction tan φ (2.58 <
-2.88 at 1 cm), but the peer's μ(I) ran out farther than its constant friction (3.89 against
-3.45 x0), and so did the prototype's (3.64 against 3.05): their μ(I) was below tan 26° in much
-of the flow, so their μs was below it. Δμ = 0.26 and I0 = 0.279 are Jop, Forterre and
-Pouliquen's glass-bead set (2006), whose μs is tan 20.9°; with it the front rests at 0.6 s as
-the peer's (at 0.5 cm: 3.3 x0 at 0.4 s, 4.03 from 0.6 s), within 4 % of 3.89 at 0.5 cm — but
-the runout does not converge under refinement with either μs (+0.18, +0.31 x0 per halving with
-tan 26°; +0.55, +0.61 with tan 20.9°).
+Read: (1) the stress magnitude is right (τ_xy = μ p in simple shear to 5e-12, test (3a)), and no
+choice of the scheme moves the runout at 2 or 1 cm by more than 0.25 x0. (2) The parameters do:
+μ(I) ≥ μs, so with μs = tan φ μ(I) cannot run out farther than the constant friction tan φ (2.58
+< 2.88 at 1 cm), but the peer's μ(I) ran out farther than its constant friction (3.89 against
+3.45 x0), the prototype's too (3.64 against 3.05): their μs was below tan 26°. (3) The Coulomb
+bed makes the runout grow under refinement (+0.18, +0.31 x0 per halving; +0.39, +0.49 with
+constant friction; +0.55, +0.61 with μs = tan 20.9°; +0.89 with Lagrée's), the bed as the bulk
+converges (μs = tan 20.9°: +0.07, +0.03). (4) With the bed as the bulk, constant friction gives
+3.07 at 1 cm against the prototype's 3.05, and Lagrée's μ(I) 3.61 / 3.68 at 1 / 0.5 cm against
+its 3.64 / 3.76: the prototype and, presumably, the peer ran a no-slip bed and Lagrée's
+parameters. ``boundary.solid_wall = "no-slip"`` (:meth:`ViscousStep._no_slip`) is that bed on
+every wall; the slow rung runs it with Lagrée's parameters.
 
 **The component form** (``physics.coulomb = "thesis"``, thesis eqs. 2.20/2.27 and 2.49:
 τ_ij = s_ij p tan φ, s_ij = sgn(∂u_i/∂x_j), off-diagonal only) regularised the same way: the
@@ -278,7 +297,9 @@ class ViscousStep:
         params: dict with ``coulomb`` (``tensor``|``thesis``, :data:`FORMS`; default
             ``tensor``), ``mu_s``, ``mu_wall`` (-), ``rheology`` (``coulomb``|``mu_i``),
             ``dmu``, ``i0`` (-), ``diameter`` (m), ``grain_density`` (kg/m³), ``c_star`` (-),
-            ``eta_min``, ``eta_max`` (Pa s), ``delta`` (1/s), ``h`` (m), ``dt`` (s).
+            ``eta_min``, ``eta_max`` (Pa s), ``delta`` (1/s), ``h`` (m), ``dt`` (s), ``wall``
+            (``coulomb``: the walls' Coulomb term, default; ``no-slip``: walls sheared by the
+            bulk law, :meth:`_no_slip`).
         prefix, options: PETSc options prefix and options of the solve.
     """
 
@@ -575,8 +596,11 @@ class ViscousStep:
         p_w = p_w + np.where(self.bed, self.vertex_mean(half_cell_weight), 0.0)
         if p_bed is not None:  # the larger vertical load, as a normal stress
             p_w = np.where(self.bed, self.bed_cos2 * np.maximum(p_w, p_bed), p_w)
-        delta_w = prm["delta"] * prm["h"]
-        beta = np.where(self.on_wall, prm["mu_wall"] * p_w / np.sqrt(u_t**2 + delta_w**2), 0.0)
+        if prm.get("wall", "coulomb") == "no-slip":
+            beta = self._no_slip(u_t, p_w, fill_v)
+        else:
+            delta_w = prm["delta"] * prm["h"]
+            beta = np.where(self.on_wall, prm["mu_wall"] * p_w / np.sqrt(u_t**2 + delta_w**2), 0.0)
         self.beta.x.array[: self._np] = beta
         self.beta.x.scatter_forward()
         # matrices
@@ -598,6 +622,21 @@ class ViscousStep:
             "eta_vertex_max": _allmax(w_v.max(axis=(1, 2)) / _FACTOR[self.form], self.comm),
             "beta_max": _allmax(beta, self.comm),
         }
+
+    def _no_slip(self, u_t, p_w, fill_v) -> np.ndarray:
+        """β (Pa s/m) of no-slip walls sheared by the bulk law (``boundary.solid_wall``).
+
+        The wall-adjacent velocity u_t sits half a cell, Δn/2 = A_v/|wall at v| (the lumped
+        vertex area over the vertex's wall length), from the resting wall: the wall shear rate
+        is γ̇_w = |u_t|/(Δn/2) and the traction τ_w = η(γ̇_w) γ̇_w with the bulk's η of
+        :meth:`_eta` (μ(I_w), the floor, the vertex fill), loaded by the walls' pressure
+        p_w, so β = τ_w/u_t = η(γ̇_w)/(Δn/2) (the module docs' runout table: "bed as the bulk").
+        """
+        wall = self.on_wall
+        length = np.where(wall, self._wall_len[: self._np], 1.0)
+        half = self._area_p[: self._np] / length
+        eta = self._eta(np.abs(u_t) / half, p_w, fill_v)
+        return np.where(wall, eta / half, 0.0)
 
     def solve(self, rhs_owned: np.ndarray) -> tuple[np.ndarray, int]:
         """Solve the assembled system for the owned RT dofs; returns (U, KSP reason)."""

@@ -111,6 +111,19 @@ def test_launched_block_with_bed_as_rough_as_the_bulk_slides_rigidly():
     assert decel == pytest.approx(G * TAN26, rel=0.05)
 
 
+def test_launched_block_on_a_no_slip_bed_decelerates_at_the_bulk_friction():
+    """(1c) ``boundary.solid_wall = no-slip``: the bed is sheared by the bulk law (η of μ p).
+
+    A rigid block launched at 1 m/s over a no-slip bed shears in its bottom half cell, where
+    the traction is the bulk's, η(γ̇_w) γ̇_w ≈ μ p_w: it decelerates near g tan φ, as on a
+    Coulomb bed of the bulk's φ (1b), and far from the free slide of a bed without friction.
+    Measured: 4.45 m/s² (g tan φ = 4.785; 4.51 on the Coulomb bed of 1b).
+    """
+    decel = _launched_block_deceleration("boundary.solid_wall=no-slip")
+    print(f"\nno-slip bed: block deceleration {decel:.4f} m/s² (g tan φ = {G * TAN26:.4f})")
+    assert decel == pytest.approx(G * TAN26, rel=0.10)
+
+
 def creep_bound(sol, tilt_deg: float, depth: float) -> float:
     """Largest creep speed (m/s) of a layer of ``depth`` (m) tilted below φ.
 
@@ -369,7 +382,7 @@ def test_packed_pile_rests_with_hydrostatic_pressure():
     bounds_and_mass(sol)
 
 
-def _heap(slope_deg: float, h: float = 0.01):
+def _heap(slope_deg: float, h: float = 0.01, *extra):
     """A packed heap of surface slope θ in the middle of a 0.6 m box (cut cells part filled)."""
     sol = FEMSolver(
         scenes.get(
@@ -386,6 +399,7 @@ def _heap(slope_deg: float, h: float = 0.01):
                 "geometry.length=0.6",
                 "geometry.height=0.2",
                 f"numerics.fem.h={h}",
+                *extra,
             ],
         )
     )
@@ -398,16 +412,20 @@ def _heap(slope_deg: float, h: float = 0.01):
     return sol
 
 
-def test_heap_below_the_friction_angle_comes_to_rest():
-    """(3d) A 20° heap (φ = 26°): its surface cells settle, then it rests, without sliding."""
-    sol = _heap(20.0)
+@pytest.mark.parametrize("wall", ["coulomb", "no-slip"])
+def test_heap_below_the_friction_angle_comes_to_rest(wall):
+    """(3d) A 20° heap (φ = 26°): its surface cells settle, then it rests, without sliding.
+
+    On Coulomb walls and on no-slip walls sheared by the bulk law (1c).
+    """
+    sol = _heap(20.0, 0.01, f"boundary.solid_wall={wall}")
     c_min, speeds = min_c(sol), []
     for _ in range(320):  # 0.8 s
         sol.step()
         speeds.append(sol.max_speed())
         c_min = min(c_min, min_c(sol))
     late = float(np.mean(speeds[-40:]))
-    print(f"\n20° heap: peak {max(speeds):.2e} m/s, last 0.1 s {late:.2e} m/s")
+    print(f"\n20° heap ({wall} walls): peak {max(speeds):.2e} m/s, last 0.1 s {late:.2e} m/s")
     assert late < 1e-3
     assert max(speeds) < 1e-2  # settling of surface cells, no slide
     bounds_and_mass(sol, c_min)
@@ -546,9 +564,14 @@ def test_tensor_form_on_two_ranks_gives_the_serial_answer(tmp_path):
     assert serial[-1]["front"] > 0.11  # the column has started to fail
 
 
-#: μs of the peer solver's μ(I) as inferred in the rung below: Jop, Forterre and Pouliquen's
-#: glass beads, μs = tan 20.9° with Δμ = 0.26, I0 = 0.279.
-PEER_MU_S_ANGLE = 20.9
+#: The peer's μ(I) and bed as inferred in the rung below: Lagrée, Staron and Popinet's (2011)
+#: μs = 0.32 (as the species' φ), Δμ = 0.28, I0 = 0.4, and a no-slip bed.
+PEER = [
+    f"species[0].friction_angle={math.degrees(math.atan(0.32)):.4f}",
+    "physics.mu_i.dmu=0.28",
+    "physics.mu_i.i0=0.4",
+    "boundary.solid_wall=no-slip",
+]
 
 
 @pytest.mark.slow
@@ -559,23 +582,25 @@ def test_mu_of_i_runout_approaches_the_peer_solver_under_refinement():
     solver's 3.89 x0 on identical physics (a prototype of this scheme reached 3.64 / 3.76 /
     3.80 x0 at 1 / 0.5 / 0.25 cm).
 
-    The μ(I) of the peer (and of the prototype) had μs < tan 26°, inferred: μ(I) ≥ μs, so with
-    μs = tan φ it cannot run out farther than the constant friction tan φ (femgran: 2.58
-    against 2.88 x0 at 1 cm), yet the peer's μ(I) ran out farther than its constant friction
-    (3.89 against 3.45), the prototype's too (3.64 against 3.05); Δμ = 0.26, I0 = 0.279 (the
-    scene's defaults) are Jop et al.'s glass-bead set, whose μs is tan 20.9°
-    (:data:`PEER_MU_S_ANGLE`, given as the species' φ, so the walls' Coulomb friction is tan
-    20.9° too: the peer's bed is no-slip with the bulk μ(I) ≥ μs). The femgran.fem.viscous module
-    docs have the measurements of every candidate difference.
+    The physics of the peer (and of the prototype) is inferred, :data:`PEER`: μ(I) ≥ μs, so
+    with μs = tan φ = tan 26° μ(I) cannot run out farther than the constant friction tan φ
+    (femgran: 2.58 against 2.88 x0 at 1 cm), yet the peer's μ(I) ran out farther than its
+    constant friction (3.89 against 3.45), the prototype's too (3.64 against 3.05); the peer's
+    bed is no-slip with the bulk μ(I). With the bed sheared by the bulk law
+    (``boundary.solid_wall=no-slip``) femgran's constant friction ran out 3.07 x0 at 1 cm (the
+    prototype's 3.05) and Lagrée et al.'s μ(I), the Gerris column collapses', 3.61 (the
+    prototype's 3.64). The femgran.fem.viscous module docs have the measurements of every
+    candidate difference, with the command.
 
-    FAILS at present (Δt = 1 ms, t = 1 s), on convergence: runout 2.87 / 3.42 / 4.03 x0 at
-    2 / 1 / 0.5 cm (+0.55, then +0.61 x0 per halving; 4 % above the peer at 0.5 cm), u_F
-    0.77 / 1.05 / 1.14 m/s, the front at rest from ≈ 0.6 s as the peer's (0.60–0.63 s), surface
-    cells still settling at 1 s (max speed 0.31 / 0.09 / 0.04 m/s); 18 / 83 / 333 s per run
-    (loaded). With μs = tan 26° (this test before): 2.40 / 2.58 / 2.89 x0, u_F 0.64 / 0.82 /
-    0.98 m/s, 26 % below the peer and not converged either (+0.18, +0.31 x0 per halving; the
-    2.92 x0 at 1 cm written here before is not reproduced on d89f4f0 nor on ae12ee8, which
-    wrote it). Before (η loaded by max(p, overburden)): 2.06 / 1.89 / 1.96 x0, u_F 0.32 m/s.
+    Measured (Δt = 1 ms, t = 1 s): runout 3.53 / 3.60 / 3.67 x0 at 2 / 1 / 0.5 cm (+0.08, then
+    +0.07 x0 per halving; 5.7 % below the peer at 0.5 cm), u_F 0.90 / 1.10 / 1.14 m/s, the front
+    at rest from ≈ 0.6 s as the peer's (0.60–0.63 s), surface cells still settling at 1 s (no
+    time to rest); 21 / 61 / 231 s per run (loaded). The same parameters on Coulomb walls:
+    3.45 / 4.34 x0 at 2 / 1 cm. With the scene's μ(I) (μs = tan 26°,
+    Δμ = 0.26, I0 = 0.279) and Coulomb walls (this test before): 2.40 / 2.58 / 2.89 x0, u_F
+    0.64 / 0.82 / 0.98 m/s, 26 % below the peer and not converged (+0.18, +0.31 x0 per halving;
+    the 2.92 x0 at 1 cm written here before is not reproduced on d89f4f0 nor on ae12ee8, which
+    wrote it). Before that (η loaded by max(p, overburden)): 2.06 / 1.89 / 1.96 x0.
     """
     out = []
     for h in (0.02, 0.01, 0.005):
@@ -586,7 +611,7 @@ def test_mu_of_i_runout_approaches_the_peer_solver_under_refinement():
                 "physics.collisions=false",
                 *TENSOR,
                 "physics.rheology=mu_i",
-                f"species[0].friction_angle={PEER_MU_S_ANGLE}",
+                *PEER,
                 "initial.aspect_ratio=2",
                 "initial.x0=0.1",
                 "geometry.length=0.8",
