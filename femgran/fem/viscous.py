@@ -58,6 +58,12 @@ weight of the half cell between the cell centres and the bed at the bed). The so
 the walls by max(p, overburden) — the weight above is the bed's normal stress — and η by
 :func:`rheology_pressure`.
 
+**No-slip walls** (``boundary.solid_wall = "no-slip"``, the established μ(I) solvers' bed):
+the same boundary term with β = η(γ̇_w)/(Δn/2), the bulk law's viscosity at the wall shear
+rate γ̇_w = |u_t|/(Δn/2) of the wall-adjacent velocity half a cell from the resting wall
+(:meth:`ViscousStep._no_slip`), loaded as the Coulomb walls. Under refinement it converges
+where the Coulomb bed's rate-independent slip does not (the runout table below).
+
 **The pressure of η.** p in η is p_η = max(p, ½ ρ|g|Δy (1 − c_above/c*)):
 the LCP's packing pressure, or in a loose surface cell the weight of its own grains. Loading
 η by the overburden (the weight above), as the friction projection does, holds the
@@ -89,7 +95,62 @@ column run out less (2.07 against 2.46 x0 at 2 cm, η loaded by p where packed a
 overburden elsewhere) and a 20° heap slide (0.05–0.16 m/s, with every load tried);
 |γ̇| = √(2 D:D) (the norm) instead of the thesis's invariant (2√|det D| in 2-D, 0 for
 uniaxial strain): 20° heap at rest with both, runout 2.76 x0 at 1 cm with the load
-max(p, ½ ρ|g|Δy) (this module's load without the exposure factor: 2.92 x0).
+max(p, ½ ρ|g|Δy) (this module's load without the exposure factor: 2.92 x0, a figure not
+reproduced since: 2.58, see below).
+
+**The runout against the peer solver (measured on d89f4f0, DESIGN.md §3.1 item 3).** The dry
+a = 2 column of the slow rung in tests/fem/test_tensor_rheology.py (Δt = 1 ms, runout in x0 at
+t = 1 s), one change at a time from the scene's μ(I) (μs = tan φ = tan 26°, Δμ = 0.26,
+I0 = 0.279) and Coulomb walls (tan φ_w = tan φ); the command is ``femgran run set1 --backend
+fem --set physics.fluid=none --set physics.collisions=false --set physics.coulomb=tensor --set
+numerics.fem.friction=regularised --set physics.rheology=mu_i --set initial.aspect_ratio=2
+--set initial.x0=0.1 --set geometry.length=0.8 --set numerics.fem.h=H --set
+numerics.fem.dt=0.001 --set time.t_end=1.0`` plus the ``--set`` of the row; the other rows
+patched the named function for the run. "Bed as the bulk" is the peer's no-slip bed: β of the
+bed vertices in :meth:`ViscousStep.update` replaced by 2η_w/h, η_w = fill_v clip(μ(I_w) p_w/
+√(γ̇_w² + δ²), η_min, η_max) with γ̇_w = 2|u_t|/h (the bottom row's velocity at h/2 over a
+resting bed), I_w from γ̇_w and the bed load p_w, μ_w = μs with constant friction; the side
+walls kept their Coulomb term. "Lagrée" is the μ(I) of Lagrée, Staron and Popinet (2011, the
+Gerris column collapses): μs = 0.32 (``species[0].friction_angle=17.745``), Δμ = 0.28, I0 = 0.4
+(``physics.mu_i.dmu=0.28``, ``physics.mu_i.i0=0.4``).
+
+======================================================== ====== ====== ======
+change                                                   2 cm   1 cm   0.5 cm
+======================================================== ====== ====== ======
+none                                                     2.40   2.58   2.89
+η loaded by p alone (:func:`rheology_pressure` → p)      2.29   2.54   -
+bed as the bulk                                          2.56   2.55   -
+bed Coulomb with μ(I_w) instead of tan φ_w               2.37   -      -
+left wall frictionless (loaded by max(p, overburden))    2.45   2.64   -
+|γ̇| = √(2 D:D) instead of 2√|det D|                      2.34   2.55   -
+deviatoric operator (FORMS: dev sym)                     -      2.33   -
+strain of the RT velocity (no :meth:`material_velocity`) 2.47   2.56   -
+no fill mixing (η unscaled where c > 1e-3 c*)            2.15   -      -
+I with the bulk density γ c* instead of γ                2.42   -      -
+Δt = 2.5 ms                                              -      2.61   -
+the viscous solve by MUMPS instead of PETSc's LU         -      2.58   -
+constant friction (``physics.rheology=coulomb``)         2.49   2.88   3.37
+constant friction, bed as the bulk                       2.80   3.07   -
+μs = tan 20.9° (``species[0].friction_angle=20.9``)      2.87   3.42   4.03
+μs = tan 20.9°, no momentum transport                    2.65   -      -
+μs = tan 20.9°, bed as the bulk                          3.02   3.09   3.12
+Lagrée                                                   3.45   4.34   -
+Lagrée, bed as the bulk                                  3.54   3.61   3.68
+Lagrée, ``boundary.solid_wall=no-slip`` (every wall)     3.53   3.60   3.67
+======================================================== ====== ====== ======
+
+Read: (1) the stress magnitude is right (τ_xy = μ p in simple shear to 5e-12, test (3a)), and no
+choice of the scheme moves the runout at 2 or 1 cm by more than 0.25 x0. (2) The parameters do:
+μ(I) ≥ μs, so with μs = tan φ μ(I) cannot run out farther than the constant friction tan φ (2.58
+< 2.88 at 1 cm), but the peer's μ(I) ran out farther than its constant friction (3.89 against
+3.45 x0), the prototype's too (3.64 against 3.05): their μs was below tan 26°. (3) The Coulomb
+bed makes the runout grow under refinement (+0.18, +0.31 x0 per halving; +0.39, +0.49 with
+constant friction; +0.55, +0.61 with μs = tan 20.9°; +0.89 with Lagrée's), the bed as the bulk
+converges (μs = tan 20.9°: +0.07, +0.03). (4) With the bed as the bulk, constant friction gives
+3.07 at 1 cm against the prototype's 3.05, and Lagrée's μ(I) 3.61 / 3.68 at 1 / 0.5 cm against
+its 3.64 / 3.76: the prototype and, presumably, the peer ran a no-slip bed and Lagrée's
+parameters. ``boundary.solid_wall = "no-slip"`` (:meth:`ViscousStep._no_slip`) is that bed on
+every wall; the slow rung runs it with Lagrée's parameters.
 
 **The component form** (``physics.coulomb = "thesis"``, thesis eqs. 2.20/2.27 and 2.49:
 τ_ij = s_ij p tan φ, s_ij = sgn(∂u_i/∂x_j), off-diagonal only) regularised the same way: the
@@ -137,8 +198,11 @@ FORMS = {"tensor": ufl.sym, "thesis": lambda grad: grad}
 #: in serial, on several ranks every rank's LU of the gathered system
 #: (:data:`femgran.fem.lcp.PARALLEL_DIRECT`; MUMPS took 18.1 s against 11.7 s for the
 #: friction phase of the dry a = 2 column, 1 cm cells, to 0.2 s on 2 ranks, loaded machine).
-DEFAULT_OPTIONS: dict[str, object] = {"ksp_type": "preonly", "pc_type": "lu",
-                                      "pc_factor_mat_solver_type": "petsc"}
+DEFAULT_OPTIONS: dict[str, object] = {
+    "ksp_type": "preonly",
+    "pc_type": "lu",
+    "pc_factor_mat_solver_type": "petsc",
+}
 
 
 def rheology_pressure(p, c_above, weight_density, dy: float, c_star: float) -> np.ndarray:
@@ -168,7 +232,10 @@ def rheology_pressure(p, c_above, weight_density, dy: float, c_star: float) -> n
     ====================================== ============ ============ ========= ============
 
     (g tan φ = 4.785 m/s²; with the walls also loaded by this p_η the block decelerates at
-    3.85 m/s².)
+    3.85 m/s².) Re-measured on d89f4f0 and on ae12ee8 (the commit that brought this load):
+    this load 2.40 / 2.58 / 2.89 x0 at 2 / 1 / 0.5 cm, p alone 2.29 / 2.54 at 2 / 1 cm; the
+    table's 2.92 and 3.18 at 1 cm and 2.73 at 2 cm are not reproduced (the module docs' runout
+    table has the measurements and the command).
 
     The overburden is about twice the mean stress near a free face (σ_xx = 0 there, so
     p ≈ σ_yy/2), and μ·overburden ≈ tan 26° ρ g z holds the face: the column stands.
@@ -230,7 +297,9 @@ class ViscousStep:
         params: dict with ``coulomb`` (``tensor``|``thesis``, :data:`FORMS`; default
             ``tensor``), ``mu_s``, ``mu_wall`` (-), ``rheology`` (``coulomb``|``mu_i``),
             ``dmu``, ``i0`` (-), ``diameter`` (m), ``grain_density`` (kg/m³), ``c_star`` (-),
-            ``eta_min``, ``eta_max`` (Pa s), ``delta`` (1/s), ``h`` (m), ``dt`` (s).
+            ``eta_min``, ``eta_max`` (Pa s), ``delta`` (1/s), ``h`` (m), ``dt`` (s), ``wall``
+            (``coulomb``: the walls' Coulomb term, default; ``no-slip``: walls sheared by the
+            bulk law, :meth:`_no_slip`).
         prefix, options: PETSc options prefix and options of the solve.
     """
 
@@ -265,28 +334,34 @@ class ViscousStep:
         self._nt = T1.dofmap.index_map.size_local * T1.dofmap.index_map_bs
         self._np = P.dofmap.index_map.size_local
         self._nq = Q.dofmap.index_map.size_local
-        self.area = _assemble_local(fem.form(
-            ufl.inner(ufl.as_matrix([[1.0, 1.0], [1.0, 1.0]]), psi) * m.dx_vertex))
+        self.area = _assemble_local(
+            fem.form(ufl.inner(ufl.as_matrix([[1.0, 1.0], [1.0, 1.0]]), psi) * m.dx_vertex)
+        )
         self._area_p = _assemble_local(fem.form(phi * m.dx_vertex))
         # walls: tangential velocity at the wall vertices, u_t = (Tw U)/(∫ψ ds)
         t = ufl.as_vector((-n[1], n[0]))
         self.Tw = dolfinx.fem.petsc.assemble_matrix(
-            fem.form(ufl.dot(u, t) * phi * m.ds_vertex), bcs=[bc])
+            fem.form(ufl.dot(u, t) * phi * m.ds_vertex), bcs=[bc]
+        )
         self.Tw.assemble()
         self._wall_len = _assemble_local(fem.form(phi * m.ds_vertex))
         self.on_wall = self._wall_len[: self._np] > 0
         tdim = mesh.topology.dim
         mesh.topology.create_connectivity(tdim - 1, tdim)
-        bed_facets = np.concatenate([facet_tags.find(TAGS["bottom"]),
-                                     facet_tags.find(TAGS["slope_bed"])])
+        bed_facets = np.concatenate(
+            [facet_tags.find(TAGS["bottom"]), facet_tags.find(TAGS["slope_bed"])]
+        )
         bed = fem.locate_dofs_topological(P, tdim - 1, bed_facets)
         self.bed = np.zeros(self._np, dtype=bool)
         self.bed[bed[bed < self._np]] = True
         # the bed's cos²θ = n_y² at its vertices (the normal stress of a weight per unit
         # horizontal length, p_bed of update); the mean over the walls through the vertex
-        self.bed_cos2 = np.where(self.bed, _assemble_local(fem.form(
-            n[1] ** 2 * phi * m.ds_vertex))[: self._np] / np.where(
-                self.on_wall, self._wall_len[: self._np], 1.0), 0.0)
+        self.bed_cos2 = np.where(
+            self.bed,
+            _assemble_local(fem.form(n[1] ** 2 * phi * m.ds_vertex))[: self._np]
+            / np.where(self.on_wall, self._wall_len[: self._np], 1.0),
+            0.0,
+        )
         self.vertex_x = P.tabulate_dof_coordinates()[: self._np, :2]
         # coefficients of the cell and wall terms: the cells' component weights W (Pa s)
         self.weight_c = fem.Function(T0)
@@ -294,12 +369,15 @@ class ViscousStep:
         self.lift = fem.Function(T1)  # L_v of the last iterate
         self.u_k = fem.Function(V)
         self.strain_c = fem.Function(T0)
-        self._strain_expr = fem.Expression(G(ufl.grad(self.u_k)) + self.lift,
-                                           T0.element.interpolation_points)
+        self._strain_expr = fem.Expression(
+            G(ufl.grad(self.u_k)) + self.lift, T0.element.interpolation_points
+        )
         self._cell = fem.Function(Q)
         self.f_vertex_mean = fem.form(self._cell * phi * m.dx_vertex)
-        a = (ufl.inner(ufl.elem_mult(self.weight_c, G(ufl.grad(u))), G(ufl.grad(v))) * m.dx
-             + self.beta * ufl.dot(u, t) * ufl.dot(v, t) * m.ds_vertex)
+        a = (
+            ufl.inner(ufl.elem_mult(self.weight_c, G(ufl.grad(u))), G(ufl.grad(v))) * m.dx
+            + self.beta * ufl.dot(u, t) * ufl.dot(v, t) * m.ds_vertex
+        )
         self.f_cell_wall = fem.form(a)
         self.R = dolfinx.fem.petsc.assemble_matrix(self.f_cell_wall, bcs=[self.bc])
         self.R.assemble()
@@ -376,9 +454,12 @@ class ViscousStep:
         length = fem.Function(V)
         ones = fem.Function(V)
         ones.x.array[:] = 1.0
-        length.x.array[:] = 1.0 / _assemble_local(fem.form(
-            ufl.dot(v("+"), n("+")) * ufl.dot(ones("+"), n("+")) * self.m.dS
-            + ufl.dot(v, n) * ufl.dot(ones, n) * self.m.ds))
+        length.x.array[:] = 1.0 / _assemble_local(
+            fem.form(
+                ufl.dot(v("+"), n("+")) * ufl.dot(ones("+"), n("+")) * self.m.dS
+                + ufl.dot(v, n) * ufl.dot(ones, n) * self.m.ds
+            )
+        )
         self._length = length.x.array.copy()
 
     def material_velocity(self, U: fem.Function, c_cell: np.ndarray) -> fem.Function:
@@ -465,13 +546,21 @@ class ViscousStep:
         if prm["rheology"] == "mu_i":
             i = kinetic.inertial_number(rate, p, prm["diameter"], prm["grain_density"])
             mu = kinetic.mu_of_i(i, prm["mu_s"], prm["dmu"], prm["i0"])
-        eta = kinetic.regularised_viscosity(mu, p, rate, prm["eta_min"], prm["eta_max"],
-                                            prm["delta"])
+        eta = kinetic.regularised_viscosity(
+            mu, p, rate, prm["eta_min"], prm["eta_max"], prm["delta"]
+        )
         return np.clip(fill, 0.0, 1.0) * eta
 
-    def update(self, U: fem.Function, p_cell: np.ndarray, c_cell: np.ndarray,
-               half_cell_weight: np.ndarray, mass_dt: np.ndarray,
-               p_wall: np.ndarray | None = None, p_bed: np.ndarray | None = None) -> None:
+    def update(
+        self,
+        U: fem.Function,
+        p_cell: np.ndarray,
+        c_cell: np.ndarray,
+        half_cell_weight: np.ndarray,
+        mass_dt: np.ndarray,
+        p_wall: np.ndarray | None = None,
+        p_bed: np.ndarray | None = None,
+    ) -> None:
         """Assemble M/Δt + K(η) + W(β) for η, β of the velocity ``U`` (the last iterate).
 
         Args:
@@ -498,14 +587,20 @@ class ViscousStep:
         # Coulomb walls
         self.Tw.mult(U.x.petsc_vec, self._yp)
         wall_len = self._wall_len[: self._np]
-        u_t = np.where(self.on_wall, self._yp.getArray(readonly=True)
-                       / np.where(self.on_wall, wall_len, 1.0), 0.0)
+        u_t = np.where(
+            self.on_wall,
+            self._yp.getArray(readonly=True) / np.where(self.on_wall, wall_len, 1.0),
+            0.0,
+        )
         p_w = p_v if p_wall is None else self.vertex_mean(p_wall)
         p_w = p_w + np.where(self.bed, self.vertex_mean(half_cell_weight), 0.0)
         if p_bed is not None:  # the larger vertical load, as a normal stress
             p_w = np.where(self.bed, self.bed_cos2 * np.maximum(p_w, p_bed), p_w)
-        delta_w = prm["delta"] * prm["h"]
-        beta = np.where(self.on_wall, prm["mu_wall"] * p_w / np.sqrt(u_t**2 + delta_w**2), 0.0)
+        if prm.get("wall", "coulomb") == "no-slip":
+            beta = self._no_slip(u_t, p_w, fill_v)
+        else:
+            delta_w = prm["delta"] * prm["h"]
+            beta = np.where(self.on_wall, prm["mu_wall"] * p_w / np.sqrt(u_t**2 + delta_w**2), 0.0)
         self.beta.x.array[: self._np] = beta
         self.beta.x.scatter_forward()
         # matrices
@@ -522,11 +617,26 @@ class ViscousStep:
         A.axpy(1.0, self.K, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
         self._diag.setArray(mass_dt)
         A.setDiagonal(self._diag, addv=PETSc.InsertMode.ADD_VALUES)
-        self.last = {"eta_cell_max": _allmax(w_c.max(axis=(1, 2)) / _FACTOR[self.form],
-                                             self.comm),
-                     "eta_vertex_max": _allmax(w_v.max(axis=(1, 2)) / _FACTOR[self.form],
-                                               self.comm),
-                     "beta_max": _allmax(beta, self.comm)}
+        self.last = {
+            "eta_cell_max": _allmax(w_c.max(axis=(1, 2)) / _FACTOR[self.form], self.comm),
+            "eta_vertex_max": _allmax(w_v.max(axis=(1, 2)) / _FACTOR[self.form], self.comm),
+            "beta_max": _allmax(beta, self.comm),
+        }
+
+    def _no_slip(self, u_t, p_w, fill_v) -> np.ndarray:
+        """β (Pa s/m) of no-slip walls sheared by the bulk law (``boundary.solid_wall``).
+
+        The wall-adjacent velocity u_t sits half a cell, Δn/2 = A_v/|wall at v| (the lumped
+        vertex area over the vertex's wall length), from the resting wall: the wall shear rate
+        is γ̇_w = |u_t|/(Δn/2) and the traction τ_w = η(γ̇_w) γ̇_w with the bulk's η of
+        :meth:`_eta` (μ(I_w), the floor, the vertex fill), loaded by the walls' pressure
+        p_w, so β = τ_w/u_t = η(γ̇_w)/(Δn/2) (the module docs' runout table: "bed as the bulk").
+        """
+        wall = self.on_wall
+        length = np.where(wall, self._wall_len[: self._np], 1.0)
+        half = self._area_p[: self._np] / length
+        eta = self._eta(np.abs(u_t) / half, p_w, fill_v)
+        return np.where(wall, eta / half, 0.0)
 
     def solve(self, rhs_owned: np.ndarray) -> tuple[np.ndarray, int]:
         """Solve the assembled system for the owned RT dofs; returns (U, KSP reason)."""
