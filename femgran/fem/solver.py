@@ -129,6 +129,7 @@ from femgran.fv.solver import (
     SolverDiverged,
     StepInfo,
     _CourantExceeded,
+    halves,
 )
 from femgran.initial import effective_species, initial_fractions
 from femgran.meshing import channel_spec, structured_counts
@@ -1013,7 +1014,7 @@ class FEMSolver:
     def _advance(self, dt: float, level: int) -> StepInfo:
         halvings = self.scene.numerics.fem.max_halvings
         if level < halvings and self.start_courant(dt) > 1.0 + 1e-9:
-            return self._halves(dt, level)  # the velocities already exceed the limit
+            return halves(self, dt, level)  # the velocities already exceed the limit
         self._set_dt(dt)
         state = self._save()
         t0 = time.perf_counter()
@@ -1038,17 +1039,9 @@ class FEMSolver:
                     exc.cell,
                 ) from None
             self._restore(state)
-            info = self._halves(dt, level)
+            info = halves(self, dt, level)
             info.timings["rejected"] = info.timings.get("rejected", 0.0) + rejected
             return info
-
-    def _halves(self, dt: float, level: int) -> StepInfo:
-        """The step as two half steps (each halved again where it needs): one step of Δt."""
-        first = self._advance(0.5 * dt, level + 1)
-        n = self.n
-        second = self._advance(0.5 * dt, level + 1)
-        self.n = n  # one step of the caller's Δt
-        return first.then(second)
 
     def start_courant(self, dt: float) -> float:
         """The outflow Courant number at ``dt`` of the velocities the next step starts from."""

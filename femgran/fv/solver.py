@@ -127,6 +127,19 @@ class StepInfo:
         )
 
 
+def halves(solver, dt: float, level: int) -> StepInfo:
+    """A step of ``dt`` as two half steps, each halved again where it needs.
+
+    ``solver`` is either backend's (its ``_advance(dt, level)``); the two count as one step of
+    the caller's Δt.
+    """
+    first = solver._advance(0.5 * dt, level + 1)
+    n = solver.n
+    second = solver._advance(0.5 * dt, level + 1)
+    solver.n = n
+    return first.then(second)
+
+
 def check_supported(scene: Scene) -> None:
     """Raise :class:`SceneError` for scene features the FV backend does not model (yet)."""
     errors = []
@@ -361,7 +374,7 @@ class FVSolver:
 
     def _advance(self, dt: float, level: int) -> StepInfo:
         if level < self.num.max_halvings and self.start_courant(dt) > 1.0 + 1e-9:
-            return self._halves(dt, level)  # the velocities already exceed the limit
+            return halves(self, dt, level)  # the velocities already exceed the limit
         state = self._save()
         fluid_state = self.fluid.save() if self.fluid is not None else None
         t0 = time.perf_counter()
@@ -378,17 +391,9 @@ class FVSolver:
             self._restore(state)
             if self.fluid is not None:
                 self.fluid.restore(fluid_state)
-            info = self._halves(dt, level)
+            info = halves(self, dt, level)
             info.timings["rejected"] = info.timings.get("rejected", 0.0) + rejected
             return info
-
-    def _halves(self, dt: float, level: int) -> StepInfo:
-        """The step as two half steps (each halved again where it needs): one step of Δt."""
-        first = self._advance(0.5 * dt, level + 1)
-        n = self.n
-        second = self._advance(0.5 * dt, level + 1)
-        self.n = n  # one step of the caller's Δt
-        return first.then(second)
 
     def _step(self, dt: float) -> StepInfo:
         gr, num = self.grid, self.num

@@ -12,7 +12,7 @@ without halvings the same run stops at step 1 naming the outflow Courant number
 A step whose starting velocities already exceed the limit is split without being tried, in
 both backends (``start_courant``): measured on the dry a = 2 column at 2 cm, Δt = 10 ms, to
 0.8 s, the same 141 sub-steps (60 of 80 steps halved) and the same front to the last digit as
-trying every step first, with 0 instead of 60 attempts thrown away (wall time 5.4 s against
+trying every step first, with 3 instead of 61 attempts thrown away (wall time 5.4 s against
 7.4 s FV, 6.2 s against 9.2 s FEM, loaded machine); in k–ε air with collisions one of 80 steps
 is halved that trying first took whole (front 3e-11 m apart); dry A1.4 (two species) the same
 100 sub-steps, rejected work 0.6 s against 30 s of 64 s (FV).

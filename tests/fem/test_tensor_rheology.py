@@ -431,14 +431,12 @@ def test_heap_below_the_friction_angle_comes_to_rest(wall):
     bounds_and_mass(sol, c_min)
 
 
-def test_mu_of_i_column_fails_and_spreads_at_2_cm():
-    """(3e) The trend of the rung at 2 cm: the a = 2 column fails (front beyond 2.5 x0).
+def mu_i_column(*extra: str):
+    """The dry a = 2 column of the μ(I) rung (x0 = 0.1 m, 0.8 m channel, Δt = 1 ms).
 
-    Measured: front at 0.304 m at t = 0.4 s; 0.148 m when η was loaded by max(p, overburden)
-    (the column stood on the normal components of its friction, see
-    :func:`femgran.fem.viscous.rheology_pressure`).
+    ``extra``: further overrides (the mesh size and the end time).
     """
-    s = scenes.get(
+    return scenes.get(
         "set1",
         [
             "physics.fluid=none",
@@ -448,13 +446,22 @@ def test_mu_of_i_column_fails_and_spreads_at_2_cm():
             "initial.aspect_ratio=2",
             "initial.x0=0.1",
             "geometry.length=0.8",
-            "numerics.fem.h=0.02",
             "numerics.fem.dt=0.001",
-            "time.t_end=0.4",
             "output.paraview=false",
             "output.png=false",
+            *extra,
         ],
     )
+
+
+def test_mu_of_i_column_fails_and_spreads_at_2_cm():
+    """(3e) The trend of the rung at 2 cm: the a = 2 column fails (front beyond 2.5 x0).
+
+    Measured: front at 0.304 m at t = 0.4 s; 0.148 m when η was loaded by max(p, overburden)
+    (the column stood on the normal components of its friction, see
+    :func:`femgran.fem.viscous.rheology_pressure`).
+    """
+    s = mu_i_column("numerics.fem.h=0.02", "time.t_end=0.4")
     res = run(s, backend="fem")
     assert res.status == "completed"
     front = res.summary["x_front_final"]
@@ -604,24 +611,7 @@ def test_mu_of_i_runout_approaches_the_peer_solver_under_refinement():
     """
     out = []
     for h in (0.02, 0.01, 0.005):
-        s = scenes.get(
-            "set1",
-            [
-                "physics.fluid=none",
-                "physics.collisions=false",
-                *TENSOR,
-                "physics.rheology=mu_i",
-                *PEER,
-                "initial.aspect_ratio=2",
-                "initial.x0=0.1",
-                "geometry.length=0.8",
-                f"numerics.fem.h={h}",
-                "numerics.fem.dt=0.001",
-                "time.t_end=1.0",
-                "output.paraview=false",
-                "output.png=false",
-            ],
-        )
+        s = mu_i_column(*PEER, f"numerics.fem.h={h}", "time.t_end=1.0")
         res = run(s, backend="fem")
         assert res.status == "completed"
         sm = res.summary
