@@ -122,7 +122,6 @@ from femgran.fv.solver import (
     BOUNDS_TOL,
     COURANT_TRACE,
     EMPTY,
-    ENERGY_TOL,
     FRICTION_TOL,
     MASS_FLOOR,
     MOVING_FLUIDS,
@@ -131,6 +130,7 @@ from femgran.fv.solver import (
     SolverDiverged,
     StepInfo,
     _CourantExceeded,
+    check_energy,
     halves,
 )
 from femgran.initial import effective_species, initial_fractions
@@ -397,7 +397,7 @@ class FEMSolver(Stateful):
     #: what a checkpoint holds (femgran.checkpoint): the local (owned + ghost) dof values, the
     #: friction impulses (the next solve's warm start) and the clock; the facet fractions
     #: follow from c (:meth:`_restored`)
-    STATE = ("c", "u", "p", "_lam", "t", "n", "dt", "fluid")
+    STATE = ("c", "u", "p", "_lam", "t", "n", "dt", "_energy_low", "fluid")
 
     def __new__(cls, scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD):
         """Several (or split) species are solved by :class:`~femgran.fem.species.FEMMixture`."""
@@ -475,6 +475,7 @@ class FEMSolver(Stateful):
         self._pe0 = self.potential_energy() + self._ke0
         self.mass0 = self.masses()[0]
         self._energy_scale = self.mass0 * abs(self.weight_gy) * self.scene.h0 + self._ke0
+        self._cell_mass = self.gamma * self.c_star * self._max(self.vol.x.array[: self._nq])
 
     def set_fractions(self, fraction) -> None:
         """Replace the volume fraction by ``fraction(x, y)`` at the cell centres (m → 1).
@@ -1382,15 +1383,7 @@ class FEMSolver(Stateful):
                 "c",
                 self._where(c, np.argmin),
             )
-        ke, released = self.kinetic_energy(), self._pe0 - self.potential_energy()
-        if ke > released + ENERGY_TOL * self._energy_scale:
-            raise SolverDiverged(
-                f"energy growth: kinetic energy {ke:.4g} J/m exceeds the potential energy"
-                f" released {released:.4g} J/m",
-                self.t,
-                self.n,
-                "u",
-            )
+        check_energy(self, self._energy_scale, self._cell_mass)
 
     def _where(self, values: np.ndarray, pick) -> str:
         """Centre of the cell where ``pick`` (argmax/argmin) is reached, over all ranks."""

@@ -84,12 +84,12 @@ from femgran.fv.interspecies import pair_tangents
 from femgran.fv.solver import (
     BOUNDS_TOL,
     EMPTY,
-    ENERGY_TOL,
     MASS_FLOOR,
     PACKED,
     PACKING_TOL,
     SolverDiverged,
     StepInfo,
+    check_energy,
 )
 from femgran.fv.species import held_out, kept, pressureless
 from femgran.initial import effective_species, initial_fractions
@@ -208,7 +208,7 @@ class FEMMixture(FEMSolver):
 
     #: what a checkpoint holds: every species' dof values and friction impulses (of the
     #: solid–solid pairs too); the facet sides and mixture totals follow (:meth:`_restored`)
-    STATE = ("cs", "us", "p_species", "_lams", "_mus", "t", "n", "dt", "fluid")
+    STATE = ("cs", "us", "p_species", "_lams", "_mus", "t", "n", "dt", "_energy_low", "fluid")
 
     def __init__(self, scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD):
         check_supported(scene)
@@ -351,6 +351,8 @@ class FEMMixture(FEMSolver):
         self.mass0 = sum(self.masses0)
         weight = sum(abs(p["weight_gy"]) * mm for p, mm in zip(self._params, self.masses0))
         self._energy_scale = weight * self.scene.h0 + self._ke0
+        gamma = max(p["gamma"] for p in self._params)
+        self._cell_mass = gamma * self.c_star * self._max(self.vol.x.array[: self._nq])
 
     def set_fractions(self, fraction) -> None:
         """Replace every species' volume fraction by ``fraction(x, y)`` at the cell centres.
@@ -692,11 +694,7 @@ class FEMMixture(FEMSolver):
             raise SolverDiverged(
                 f"mixture volume fraction {hi:.4f} above the largest packing c* = {peak:.4g}"
                 f" beyond {BOUNDS_TOL:.0%}", self.t, self.n, "c", self._where(total, np.argmax))
-        ke, released = self.kinetic_energy(), self._pe0 - self.potential_energy()
-        if ke > released + ENERGY_TOL * self._energy_scale:
-            raise SolverDiverged(
-                f"energy growth: kinetic energy {ke:.4g} J/m exceeds the potential energy"
-                f" released {released:.4g} J/m", self.t, self.n, "u")
+        check_energy(self, self._energy_scale, self._cell_mass)
 
     # ------------------------------------------------------------------------------------------
     # diagnostics (collective)

@@ -75,7 +75,8 @@ COURANT_TRACE = 1.0e-12
 #: accuracy to about 1e-8 m/s), and the relative change of a packed cell's volume per step.
 FRICTION_TOL = 1.0e-4
 PACKING_TOL = 1.0e-10
-#: Allowed excess of kinetic energy over the potential energy released, as a fraction of M g h0.
+#: Allowed rise of the mechanical energy (kinetic + potential) above the lowest it has been in
+#: the run, as a fraction of M g h0 (:func:`check_energy`).
 ENERGY_TOL = 2.0e-2
 #: Fluid models with fluid unknowns (a fluid velocity and pressure).
 MOVING_FLUIDS = ("laminar", "k-epsilon")
@@ -94,6 +95,36 @@ def _outflow_courant(grid, u, v, dt):
     out[:, :-1] += np.maximum(v, 0) * grid.dx
     out[:, 1:] += np.maximum(-v, 0) * grid.dx
     return dt / grid.cell_volume * out
+
+
+def check_energy(s, scale: float, cell_mass: float) -> None:
+    """Stop on energy growth: the mechanical energy may not rise above its lowest so far.
+
+    In the closed box gravity is the only source of work and the potential energy counts it;
+    the packing pressure does none (p > 0 only where the volume is held), and friction, the
+    collisional stress, the drag and the fluid's viscous stress only dissipate. So E = KE + PE
+    of solver ``s`` never rises: a rise above the lowest E of the run (``s._energy_low``, from
+    the initial ``s._pe0`` = KE0 + PE0) by more than ENERGY_TOL × ``scale`` (M g h0) plus the
+    kinetic energy of one full cell (``cell_mass``) at the largest speed is a numerical
+    instability, reported with the time and step. The one-cell allowance is the discrete
+    kinetic energy's own error: its facet masses are the donor's, so a facet whose donor turns
+    from a dilute to a full cell gains about a cell's kinetic energy in a step (measured, FV,
+    set 1, a = 1, dry, 4 cm cells: +0.70 J/m in one step at 0.76 m/s, 3.4 % of M g h0; 0.7 %
+    at 2 cm; at 1 cm at most 0.2 % (a = 3), 0.05 % (a = 10)). Comparing the kinetic energy
+    with the potential energy released since the start (as before) let a burst in a resting
+    deposit pass: 0.44 → 10.3 J/m from t = 0.825 to 0.85 s (speeds 4.3 m/s) in a 2-rank FEM
+    run of set 1, a = 3, at 7.14 mm.
+    """
+    ke = s.kinetic_energy()
+    e = ke + s.potential_energy()
+    low = min(getattr(s, "_energy_low", s._pe0), s._pe0)
+    allowed = ENERGY_TOL * scale + 0.5 * cell_mass * s.max_speed() ** 2
+    if e > low + allowed:
+        raise SolverDiverged(
+            f"energy growth: kinetic + potential energy {e - low:.4g} J/m above the lowest of"
+            f" the run (kinetic energy {ke:.4g} J/m; allowed {allowed:.3g} J/m)",
+            s.t, s.n, "u")
+    s._energy_low = min(low, e)
 
 
 class SolverDiverged(RuntimeError):
@@ -201,7 +232,8 @@ class FVSolver(Stateful):
 
     #: what a checkpoint holds (femgran.checkpoint): the fields, the friction impulses (the next
     #: solve's warm start), the clock and the energy budget taken at the first step
-    STATE = ("c", "u", "v", "p", "_lam", "t", "n", "dt", "_h", "_pe0", "_scale", "fluid")
+    STATE = ("c", "u", "v", "p", "_lam", "t", "n", "dt", "_h", "_pe0", "_scale", "_energy_low",
+             "fluid")
 
     def __new__(cls, scene: Scene):
         """Several (or split) species are solved by :class:`~femgran.fv.species.FVMixture`."""
@@ -738,17 +770,7 @@ class FVSolver(Stateful):
         return p
 
     def _check_energy(self):
-        """Stop on energy growth of the current state.
-
-        The kinetic energy may not exceed the initial one plus the potential energy released:
-        gravity is the only source of work in a closed box (in a fluid, the viscous stress and
-        the drag only dissipate).
-        """
-        ke, released = self.kinetic_energy(), self._pe0 - self.potential_energy()
-        if ke > released + ENERGY_TOL * self._scale:
-            raise SolverDiverged(
-                f"energy growth: kinetic energy {ke:.4g} J/m exceeds the potential energy"
-                f" released {released:.4g} J/m", self.t, self.n, "u")
+        check_energy(self, self._scale, self.gamma * self.c_star * self.grid.cell_volume)
 
     def _pressure_lcp(self, hat_u, hat_v, du, dv, uk, vk, pk):
         """The packing switch: p >= 0 ⊥ (c* − c)ΔV/(c*Δt) + Σ_f A ω_f u_f(p) >= 0."""

@@ -227,6 +227,7 @@ class FVMixture(FVSolver):
         "_h",
         "_pe0",
         "_scale",
+        "_energy_low",
         "fluid",
     )
 

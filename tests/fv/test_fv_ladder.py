@@ -289,5 +289,25 @@ def test_energy_growth_is_caught():
     sol = FVSolver(layer("boundary.solid_wall=free-slip"))
     sol.step()
     sol.u[1:-1, :][sol.grid.to_u(sol.c) > 0] = 5.0  # 5 m/s from nowhere
-    with pytest.raises(SolverDiverged, match="energy growth: kinetic energy"):
+    with pytest.raises(SolverDiverged, match="energy growth: kinetic . potential energy"):
         sol._check_energy()
+
+
+def test_energy_regained_after_dissipation_is_caught():
+    """Energy that friction has dissipated may not come back.
+
+    The launched block (1 m/s) loses most of its kinetic energy to friction in 0.125 s; given
+    its speed back, it holds no more energy than the run started with (the bound the check
+    used before), but far more than the lowest the run has had: energy growth.
+    """
+    sol = _block("numerics.fv.dx=0.02")
+    sol.u[1:-1, :][sol.grid.to_u(sol.c) > 0] = 1.0
+    ke0 = sol.kinetic_energy()
+    for _ in range(50):
+        sol.step()  # each step passes the check
+    assert sol.kinetic_energy() < 0.25 * ke0
+    sol.u[1:-1, :][sol.grid.to_u(sol.c) > 0] = 1.0
+    assert sol.kinetic_energy() < sol._pe0 - sol.potential_energy()  # the old bound holds
+    with pytest.raises(SolverDiverged, match="energy growth") as err:
+        sol._check_energy()
+    assert "t = 0.125 s, step 50" in str(err.value)
