@@ -33,6 +33,7 @@ __all__ = [
     "granular_temperature",
     "collisional_pressure",
     "collisional_viscosity",
+    "collisional_number",
     "inertial_number",
     "mu_of_i",
     "viscosity_floor",
@@ -247,6 +248,47 @@ def collisional_viscosity(
     """
     f_b = collisional_viscosity_factor(c, restitution, delta, dense_packing, xp=xp, clip=clip)
     return grain_density * diameter * f_b * xp.sqrt(temperature)
+
+
+def collisional_number(
+    c: Any,
+    shear_rate: Any,
+    diameter: Any,
+    restitution: Any,
+    dt: Any,
+    area: Any,
+    dense_packing: Any = DENSE_PACKING,
+    xp: XP = NP,
+    *,
+    clip: float = RADIAL_CLIP,
+) -> Any:
+    """Step number of the explicit collisional pressure, Θ = Δt d² f_a(c, e) γ̇ / (c Δx²).
+
+    p_c = γ1 f_a d² γ̇² (eqs. 2.21–2.24) is taken from the last step's velocities. A shear
+    perturbation δγ̇ changes it by 2 γ1 f_a d² γ̇ δγ̇, whose gradient over one step changes the
+    velocity difference across a cell by about 2 Θ δγ̇ Δx: the explicit term feeds itself when
+    Θ is above about 1, as an explicit diffusion with ν = d² f_a γ̇ / c does. Measured (FEM,
+    set 1, a = 3, 7.14 mm, 2 ranks, from its state at t = 0.8 s): at Δt = 2.5 ms, Θ = 1.4–4.9
+    in the bed row and the resting deposit's energy grows (kinetic energy 0.04 → 10 J/m by
+    0.85 s); at Δt/2 (Θ ≤ 0.7) and Δt/4 it comes to rest. The same collapse at 1 cm cells
+    (Δt = 2.5 ms) stays below 0.8 up to 0.6 s.
+
+    Args:
+        c: solid volume fraction (-).
+        shear_rate: γ̇ (1/s).
+        diameter: grain diameter d (m).
+        restitution: coefficient of restitution e (-).
+        dt: time step Δt (s).
+        area: cell area Δx² (m²).
+        dense_packing: dense packing c_M of g(c) (-).
+        xp: array language, NP or UFL.
+        clip: largest c/c_M used in g(c) (-).
+
+    Returns:
+        Θ (-), f_a/c = 2 c (1 + e) g(c) written without the division (finite at c = 0).
+    """
+    g = radial_distribution(c, dense_packing, xp=xp, clip=clip)
+    return dt * diameter**2 * 2.0 * c * (1.0 + restitution) * g * shear_rate / area
 
 
 def inertial_number(

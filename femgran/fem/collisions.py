@@ -28,6 +28,7 @@ import ufl
 from dolfinx import fem
 
 from femgran.closures.kinetic import (
+    collisional_number,
     collisional_pressure,
     collisional_viscosity,
     granular_temperature,
@@ -64,6 +65,16 @@ class CollisionalStress:
         """The solids' momentum transport with the collisional conductances (bilinear form)."""
         s = self.s
         return self.viscosity.transport(u, v, s.g_centre, s.g_vertex, wall=0.0)
+
+    def number(self, dt: float) -> float:
+        """The largest step number Θ of the explicit p_c at ``dt`` over the cells holding it."""
+        s = self.s
+        nq = s._nq
+        c = s.c.x.array[:nq]
+        rate = shear_rate(self.gradient())[:nq]
+        theta = collisional_number(c, rate, self.diameter, self.restitution, dt,
+                                   s.vol.x.array[:nq])
+        return s._max(np.where(c > EMPTY * s.c_star, theta, 0.0))
 
     def update(self) -> np.ndarray:
         """μ_c and p_c of the current c and u; returns the explicit force per facet.

@@ -120,6 +120,7 @@ from femgran.fem.mesh import ColumnBins, channel_coordinates, channel_mesh, rota
 from femgran.fem.viscous import ViscousStep, cell_above, rheology_pressure
 from femgran.fv.solver import (
     BOUNDS_TOL,
+    COLLISIONAL_LIMIT,
     COURANT_TRACE,
     EMPTY,
     FRICTION_TOL,
@@ -1021,8 +1022,9 @@ class FEMSolver(Stateful):
 
     def _advance(self, dt: float, level: int) -> StepInfo:
         halvings = self.scene.numerics.fem.max_halvings
-        if level < halvings and self.start_courant(dt) > 1.0 + 1e-9:
-            return halves(self, dt, level)  # the velocities already exceed the limit
+        if level < halvings and (self.start_courant(dt) > 1.0 + 1e-9
+                                 or self.start_collisional(dt) > COLLISIONAL_LIMIT):
+            return halves(self, dt, level)  # the velocities already exceed a limit
         self._set_dt(dt)
         state = self._save()
         t0 = time.perf_counter()
@@ -1054,6 +1056,14 @@ class FEMSolver(Stateful):
     def start_courant(self, dt: float) -> float:
         """The outflow Courant number at ``dt`` of the velocities the next step starts from."""
         return self._courant_number(self.u.x.array, self.c.x.array, dt)[0]
+
+    def start_collisional(self, dt: float) -> float:
+        """The collisional pressure's step number Θ at ``dt`` of the state the step starts from.
+
+        As the FV backend's (:meth:`femgran.fv.solver.FVSolver.start_collisional`); 0 without
+        the collisional stress.
+        """
+        return self.collisions.number(dt) if self.collisions is not None else 0.0
 
     def _set_dt(self, dt: float) -> None:
         """Δt of the next (sub)step, in the solver and in its compiled forms."""

@@ -53,7 +53,8 @@ from femgran.initial import effective_species, initial_fractions
 from femgran.model import mixture_errors
 from femgran.scene import Scene, SceneError
 
-__all__ = ["FVSolver", "StepInfo", "SolverDiverged", "check_supported", "COURANT_TRACE"]
+__all__ = ["FVSolver", "StepInfo", "SolverDiverged", "check_supported", "COURANT_TRACE",
+           "COLLISIONAL_LIMIT"]
 
 #: Faces whose two cells hold on average less than this fraction of c* carry no material; their
 #: velocity is reset to zero so that massless velocities cannot grow without bound.
@@ -69,6 +70,10 @@ BOUNDS_TOL = 2.0e-2
 #: step (FEM, thesis grid, set 1 with k–ε air: from 0.95 s on, for a wall cell above the
 #: deposit holding c = 1.1e-60 at a Courant number growing by 2 per second).
 COURANT_TRACE = 1.0e-12
+#: Largest step number Θ of the explicit collisional pressure
+#: (:func:`femgran.closures.kinetic.collisional_number`) a step may start with; above it the
+#: step is split like a Courant halving (measured: Θ >= 1.4 grows, Θ <= 0.7 decays).
+COLLISIONAL_LIMIT = 1.0
 #: Complementarity tolerances: the largest relative velocity of a stuck link, as a fraction of
 #: ``numerics.fv.tol_velocity`` (1e-7 m/s for the thesis's 1 mm/s: chains held by two walls
 #: carry an indeterminate uniform impulse, regularised at 1e-10, which limits the attainable
@@ -419,9 +424,25 @@ class FVSolver(Stateful):
             self.c > COURANT_TRACE * self.c_star,
             _outflow_courant(gr, self.u[1:-1, :], self.v[:, 1:-1], dt), 0.0)))
 
+    def start_collisional(self, dt: float) -> float:
+        """The collisional pressure's step number Θ at ``dt`` of the state the step starts from.
+
+        0 without ``physics.collisions``; cells with c <= EMPTY c* (no p_c) are not counted.
+        """
+        if not self.scene.physics.collisions:
+            return 0.0
+        from femgran.closures.kinetic import collisional_number, shear_rate
+
+        sp_ = self.scene.species[0]
+        rate = shear_rate(self.grid.cell_gradient(self.u, self.v))
+        theta = collisional_number(self.c, rate, sp_.diameter, sp_.restitution, dt,
+                                   self.grid.cell_volume)
+        return float(np.max(np.where(self.c > EMPTY * self.c_star, theta, 0.0)))
+
     def _advance(self, dt: float, level: int) -> StepInfo:
-        if level < self.num.max_halvings and self.start_courant(dt) > 1.0 + 1e-9:
-            return halves(self, dt, level)  # the velocities already exceed the limit
+        if level < self.num.max_halvings and (self.start_courant(dt) > 1.0 + 1e-9
+                                              or self.start_collisional(dt) > COLLISIONAL_LIMIT):
+            return halves(self, dt, level)  # the velocities already exceed a limit
         state = self._save()
         fluid_state = self.fluid._save() if self.fluid is not None else None
         t0 = time.perf_counter()
