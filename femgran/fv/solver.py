@@ -107,8 +107,10 @@ def check_energy(s, scale: float, cell_mass: float) -> None:
 
     In the closed box gravity is the only source of work and the potential energy counts it;
     the packing pressure does none (p > 0 only where the volume is held), and friction, the
-    collisional stress, the drag and the fluid's viscous stress only dissipate. So E = KE + PE
-    of solver ``s`` never rises: a rise above the lowest E of the run (``s._energy_low``, from
+    collisional viscosity, the drag and the fluid's viscous stress only dissipate (the
+    collisional pressure, with T = (d γ̇)², works where grains dilate: within the tolerance on
+    the runs measured, see :data:`COLLISIONAL_LIMIT`). So E = KE + PE of solver ``s`` should
+    not rise: a rise above the lowest E of the run (``s._energy_low``, from
     the initial ``s._pe0`` = KE0 + PE0) by more than ENERGY_TOL × ``scale`` (M g h0) plus the
     kinetic energy of one full cell (``cell_mass``) at the largest speed is a numerical
     instability, reported with the time and step. The one-cell allowance is the discrete
