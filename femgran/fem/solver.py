@@ -474,6 +474,7 @@ class FEMSolver(Stateful):
         self._c_sides = self._facet_fractions()
         self._ke0 = self.kinetic_energy()
         self._pe0 = self.potential_energy() + self._ke0
+        self._energy_low = self._pe0  # the energy check's lowest E (a new start)
         self.mass0 = self.masses()[0]
         self._energy_scale = self.mass0 * abs(self.weight_gy) * self.scene.h0 + self._ke0
         self._cell_mass = self.gamma * self.c_star * self._max(self.vol.x.array[: self._nq])

@@ -347,6 +347,7 @@ class FEMMixture(FEMSolver):
     def _reference_state(self) -> None:
         self._ke0 = self.kinetic_energy()
         self._pe0 = self.potential_energy() + self._ke0
+        self._energy_low = self._pe0  # the energy check's lowest E (a new start)
         self.masses0 = self.masses()
         self.mass0 = sum(self.masses0)
         weight = sum(abs(p["weight_gy"]) * mm for p, mm in zip(self._params, self.masses0))

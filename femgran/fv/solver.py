@@ -124,7 +124,7 @@ def check_energy(s, scale: float, cell_mass: float) -> None:
     """
     ke = s.kinetic_energy()
     e = ke + s.potential_energy()
-    low = min(getattr(s, "_energy_low", s._pe0), s._pe0)
+    low = getattr(s, "_energy_low", s._pe0)
     allowed = ENERGY_TOL * scale + 0.5 * cell_mass * s.max_speed() ** 2
     if e > low + allowed:
         raise SolverDiverged(
