@@ -162,7 +162,8 @@ class LinkFriction:
         self.A.setDiagonal(zero, addv=PETSc.InsertMode.ADD_VALUES)
         self.A.assemble()
         zero.destroy()
-        self.vi = BoundedVI(self.A, prefix, options, tol=tol, parallel=PARALLEL_CHAINS)
+        self.vi = BoundedVI(self.A, prefix, options, tol=tol, parallel=PARALLEL_CHAINS,
+                            natural_stop=True)
         self._b = self.C.createVecLeft()
         self._lam = self.C.createVecLeft()
         self._impulse = self.C.createVecRight()

@@ -122,13 +122,15 @@ class BoundedVI:
         tol: accepted natural residual (units of F).
         parallel: the linear solve's options on several ranks, over :data:`DEFAULT_OPTIONS`
             and under ``options`` (default :data:`PARALLEL_DIRECT`).
+        natural_stop: stop SNES as soon as the natural residual is below ``tol``
+            (:meth:`_converged`); otherwise SNES runs on to its own tests on the reduced residual.
 
     Attributes:
         q: the constant part of F (set its owned values before :meth:`solve`).
     """
 
     def __init__(self, A: PETSc.Mat, prefix: str, options: dict | None = None,
-                 tol: float = 1.0e-10, parallel: dict | None = None):
+                 tol: float = 1.0e-10, parallel: dict | None = None, natural_stop: bool = False):
         self.A = A
         self.tol = tol
         self.q = A.createVecLeft()
@@ -148,7 +150,12 @@ class BoundedVI:
         set_options(prefix, merged, snes.setFromOptions)
         snes.setFunction(self._residual, self.f)
         snes.setJacobian(self._jacobian, A, A)
+        if natural_stop:
+            snes.setConvergenceTest(self._converged)
         self.snes = snes
+        self._bounds = None  # (diagonal, lower, upper) of the solve in progress
+        self._fnorm0 = 0.0
+        self._last_active = None
 
     def _residual(self, _snes, x, f):
         self.A.mult(x, f)
@@ -156,6 +163,57 @@ class BoundedVI:
 
     def _jacobian(self, _snes, _x, _J, _P):
         return None  # A is constant during a solve
+
+    def _converged(self, snes, it, norms):
+        """SNES's stopping test with ``natural_stop``: a settled active set, then SNES's own.
+
+        A Newton iterate solves the reduced system of the last iterate's active set exactly;
+        where its own active set is the same and its natural residual is below the tolerance,
+        it is the solution (to the reduced solve's precision). On the friction chains the
+        reduced residual stalls there at 1e-12–1e-11 m/s, above ``snes_atol``, so that SNES's
+        own test ran friction solves to ``snes_max_it`` (set 1, a = 3, thesis grid, k–ε air,
+        steps 40–42: 50 iterations, an LU each, per friction solve, the natural residual at
+        1e-11 m/s from iteration 1–9). The natural residual alone is not enough: it passes
+        iterates whose active set is still moving (measured on an 8-link trace chain: 6e-8
+        m/s after one iteration with λ 8e-7 off the answer, exact after two). SNES's own tests
+        (atol, rtol, stol, max_it, a non-finite norm) stay, so that a stall with the natural
+        residual above the tolerance ends the SNES solve as before and :meth:`solve` restarts
+        it.
+        """
+        xnorm, snorm, fnorm = norms
+        reasons = PETSc.SNES.ConvergedReason
+        natural = self._natural_residual(*self._bounds)  # also sets self.f = F(x)
+        active = self._active(*self._bounds[1:])
+        settled = it > 0 and np.array_equal(active, self._last_active)
+        settled = self.A.getComm().tompi4py().allreduce(settled, op=MPI.LAND)
+        self._last_active = active
+        if it == 0:
+            self._fnorm0 = fnorm
+        if settled and natural <= self.tol:
+            return reasons.CONVERGED_FNORM_ABS  # informative only (see the module docs)
+        if not np.isfinite(fnorm):
+            return reasons.DIVERGED_FUNCTION_NANORINF
+        rtol, atol, stol, max_it = snes.getTolerances()
+        if fnorm < atol:
+            return reasons.CONVERGED_FNORM_ABS
+        if it > 0 and fnorm <= rtol * self._fnorm0:
+            return reasons.CONVERGED_FNORM_RELATIVE
+        if it > 0 and snorm < stol * xnorm:
+            return reasons.CONVERGED_SNORM_RELATIVE
+        if it >= max_it:
+            return reasons.DIVERGED_MAX_IT
+        return reasons.ITERATING
+
+    def _active(self, lower, upper) -> np.ndarray:
+        """Where ``x`` is on a bound with F pushing it there (SNES VI's active set), −1/0/+1.
+
+        Reads ``self.f`` = F(x), which must be current.
+        """
+        xs = self.x.getArray(readonly=True)
+        f = self.f.getArray(readonly=True)
+        at_upper = (xs >= upper - self.zero_tol) & (f < 0.0)
+        at_lower = (xs <= lower + self.zero_tol) & (f > 0.0)
+        return at_upper.astype(np.int8) - at_lower.astype(np.int8)
 
     def solve(self, x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> VIResult:
         """Solve for the owned values ``x`` (updated in place), starting from them.
@@ -170,6 +228,7 @@ class BoundedVI:
         self.snes.setVariableBounds(self.lower, self.upper)
         self.x.setArray(np.clip(x, lower, upper))
         d = self.A.getDiagonal().getArray(readonly=True)
+        self._bounds = (d, lower, upper)
         its, best = 0, np.inf
         for attempt in range(1 + RESTARTS):
             if attempt:
@@ -199,11 +258,9 @@ class BoundedVI:
         the interaction impulses of the two species).
         """
         self._residual(None, self.x, self.f)
+        active = self._active(lower, upper)
         xs = self.x.getArray(readonly=True)
-        f = self.f.getArray(readonly=True)
-        at_upper = (xs >= upper - self.zero_tol) & (f < 0.0)
-        at_lower = (xs <= lower + self.zero_tol) & (f > 0.0)
-        self.x.setArray(np.where(at_upper, upper, np.where(at_lower, lower, xs)))
+        self.x.setArray(np.where(active > 0, upper, np.where(active < 0, lower, xs)))
 
     def _natural_residual(self, d, lower, upper) -> float:
         """The natural residual, max |d (x − clip(x − F/d, lo, hi))| over all ranks."""

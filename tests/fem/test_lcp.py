@@ -32,7 +32,7 @@ def solve(A: sp.csr_matrix, q, lower, upper, x0):
     n = A.shape[0]
     mat = PETSc.Mat().createAIJ((n, n), csr=(A.indptr, A.indices, A.data), comm=MPI.COMM_SELF)
     mat.assemble()
-    vi = BoundedVI(mat, "test_lcp_", {}, tol=TOL)
+    vi = BoundedVI(mat, "test_lcp_", {}, tol=TOL, natural_stop=True)  # as the friction's
     vi.q.setArray(q)
     x = x0.copy()
     res = vi.solve(x, lower, upper)
