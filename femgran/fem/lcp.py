@@ -138,8 +138,6 @@ class BoundedVI:
         self.f = A.createVecLeft()
         self.lower = A.createVecRight()
         self.upper = A.createVecRight()
-        snes = PETSc.SNES().create(A.getComm())
-        snes.setOptionsPrefix(prefix)
         defaults = dict(DEFAULT_OPTIONS)
         if A.getComm().getSize() > 1:
             defaults.update(PARALLEL_DIRECT if parallel is None else parallel)
@@ -147,15 +145,22 @@ class BoundedVI:
         #: SNES VI's distance to a bound at which an unknown counts as on it (PETSc's own default
         #: where the options leave it)
         self.zero_tol = float(merged.get("snes_vi_zero_tolerance", 1.0e-8))
-        set_options(prefix, merged, snes.setFromOptions)
-        snes.setFunction(self._residual, self.f)
-        snes.setJacobian(self._jacobian, A, A)
-        if natural_stop:
-            snes.setConvergenceTest(self._converged)
-        self.snes = snes
+        self._setup = (prefix, merged, natural_stop)
+        self.snes = self._create_snes()
         self._bounds = None  # (diagonal, lower, upper) of the solve in progress
         self._fnorm0 = 0.0
         self._last_active = None
+
+    def _create_snes(self) -> PETSc.SNES:
+        prefix, merged, natural_stop = self._setup
+        snes = PETSc.SNES().create(self.A.getComm())
+        snes.setOptionsPrefix(prefix)
+        set_options(prefix, merged, snes.setFromOptions)
+        snes.setFunction(self._residual, self.f)
+        snes.setJacobian(self._jacobian, self.A, self.A)
+        if natural_stop:
+            snes.setConvergenceTest(self._converged)
+        return snes
 
     def _residual(self, _snes, x, f):
         self.A.mult(x, f)
@@ -237,6 +242,16 @@ class BoundedVI:
             reason = self.snes.getConvergedReason()
             its += self.snes.getIterationNumber()
             error = self._natural_residual(d, lower, upper)
+            if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
+                # on several ranks (PCREDUNDANT) a failed factorization (a zero pivot) fails
+                # every later solve of the same SNES, regular systems too (measured: set 1,
+                # a = 3, thesis grid, 2 ranks: from t = 0.89 s on every joint pressure solve fell
+                # back to MUMPS, 150 against 37 ms a solve; resumed from its checkpoint at 1.2 s,
+                # the same run needed no fallback): the next solve gets a new SNES, this one is
+                # left to the caller's fallback
+                self.snes.destroy()
+                self.snes = self._create_snes()
+                break
             # SNES stops on its reduced residual (e.g. reason 3, relative decrease) while the
             # natural residual can still sit just above tol: go on from the iterate (with the
             # unknowns SNES holds as active put on their bounds), as long as that improves it

@@ -9,7 +9,9 @@ The answer is checked against the FV's primal–dual active set solve of the sam
 """
 
 import numpy as np
+import pytest
 import scipy.sparse as sp
+from _ranks import run_on_ranks
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -57,3 +59,58 @@ def test_bounds_below_the_zero_tolerance_are_reached():
     F = A @ x + q
     assert np.all(np.abs(x[trace]) == 6.0e-17)
     assert np.all(np.sign(x[trace]) == -np.sign(F[trace]))
+
+
+PIVOT_SCRIPT = '''
+import json
+import numpy as np
+import pytest
+from mpi4py import MPI
+from petsc4py import PETSc
+from femgran.fem.lcp import BoundedVI
+
+n = 8
+A = PETSc.Mat().createAIJ((n, n), nnz=(n, n), comm=MPI.COMM_WORLD)
+A.setUp()
+start, end = A.getOwnershipRange()
+
+
+def fill(zero_pivot):
+    """2 I, or with the block [[0, 1], [1, 0]] in rows 0–1: a zero pivot for an LU that does
+    not pivot, in every ordering."""
+    A.zeroEntries()
+    for i in range(start, end):
+        for j in range(n):
+            v = 2.0 if i == j else 0.0
+            if zero_pivot and i < 2 and j < 2:
+                v = 0.0 if i == j else 1.0
+            A.setValue(i, j, v)
+    A.assemble()
+
+
+vi = BoundedVI(A, "pivot_", {}, tol=1e-10)
+m = end - start
+free = np.full(m, -PETSc.INFINITY), np.full(m, PETSc.INFINITY)
+reasons = []
+for zero_pivot in (False, True, False):
+    fill(zero_pivot)
+    vi.q.setArray(np.ones(m))
+    x = np.zeros(m)
+    res = vi.solve(x, *free)
+    gathered = MPI.COMM_WORLD.allgather(x)
+    reasons.append([int(res.reason), bool(res.converged), np.concatenate(gathered).tolist()])
+if MPI.COMM_WORLD.rank == 0:
+    print(json.dumps(reasons))
+'''
+
+
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_a_failed_factorization_does_not_fail_the_next_solves(tmp_path, ranks):
+    """A zero pivot fails that solve (for the caller's pivoting fallback) and no later one: on 2
+    ranks PCREDUNDANT kept the failure and every later solve of the same SNES failed, regular
+    systems too (before the SNES was rebuilt after a failure; thesis set 1 on 2 ranks fell back
+    to MUMPS in every joint pressure solve from t = 0.89 s)."""
+    first, failed, after = run_on_ranks(tmp_path, PIVOT_SCRIPT, "pivot.py", ranks)
+    assert first[1] and after[1]
+    assert failed[0] == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE and not failed[1]
+    np.testing.assert_allclose(after[2], -0.5, rtol=1e-14)  # 2 x + 1 = 0
