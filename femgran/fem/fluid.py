@@ -374,6 +374,8 @@ class FluidPhase(Stateful):
         self._u0cell = fem.Function(W)
         self.mixture_residual = 0.0
         self.pivoting_solves = 0  # joint pressure solves that needed the pivoting LU
+        self.joint_assemblies = 0  # assemblies of the joint pressure matrix
+        self._joint_key = None  # (face values, donor signs) of the assembled joint matrix
         self._initialised = False
         m = s.m
         v, uu = ufl.TestFunction(V), ufl.TrialFunction(V)
@@ -548,6 +550,7 @@ class FluidPhase(Stateful):
         info = StepInfo()
         tim = info.timings
         t0 = time.perf_counter()
+        self._joint_key = None  # the joint pressure matrix is assembled anew in every step
         nv, nq, dt = s._nv, s._nq, s.dt
         inner = s.inner
         sides = s._c_sides
@@ -760,14 +763,22 @@ class FluidPhase(Stateful):
         s = self.s
         a0, b0, a1, b1 = resp
         nq = s._nq
-        for f, arr in zip(self.coef, (o * a0 + faces * a1, o * b0 + faces * b1, a1, b1)):
-            f.x.array[:] = arr
         self.w_mix.x.array[:] = o * ws + faces * us
         s.u_hat.x.array[:] = us
         J = self.J
-        J.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(J, self.f_joint)
-        J.assemble()
+        # J depends on the step's responses (fixed in a step), the face values and the donor
+        # sides of u_k (side weights): while neither changes, J is the one of the last iteration
+        key = (faces, np.sign(s.u_k.x.array))
+        same = self._joint_key is not None and all(
+            np.array_equal(a, b) for a, b in zip(key, self._joint_key))
+        if not s.comm.allreduce(same, op=MPI.LAND):
+            for f, arr in zip(self.coef, (o * a0 + faces * a1, o * b0 + faces * b1, a1, b1)):
+                f.x.array[:] = arr
+            J.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(J, self.f_joint)
+            J.assemble()
+            self._joint_key = (faces.copy(), key[1])
+            self.joint_assemblies += 1
         q = dolfinx.fem.assemble_vector(self.f_joint_rhs)
         q.scatter_reverse(dolfinx.la.InsertMode.add)
         self.vi.q.setArray(q.array[: 2 * nq])
