@@ -33,7 +33,15 @@ On the friction problem the reduced systems hold chains of links that are singul
 small diagonal shift (:data:`femgran.fem.friction.SHIFT`); with a relative shift of
 1e-12 the direct solves are too inexact and the active set cycles (measured: 50+ iterations
 at a natural residual of 3e-7 m/s for a layer at rest on a 20° bed, and the same with a
-primal–dual active set method on PETSc); with 1e-9 it converges in 2–6 iterations.
+primal–dual active set method on PETSc); with 1e-9 the natural residual is at 1e-11 m/s in
+2–6 iterations (and in 8–12 in the first outer iteration of a step of the collapse), where the
+reduced residual stalls above ``snes_atol``: the friction's VI therefore stops on a settled
+active set (``natural_stop``, :meth:`BoundedVI._converged`), without which its solves ran to
+``snes_max_it``.
+
+A failed reduced solve (a zero pivot of PETSc's LU, which does not pivot) ends the solve with
+``DIVERGED_LINEAR_SOLVE`` for the caller's pivoting fallback, and the SNES is built anew: on
+several ranks the failure otherwise stayed with it and failed every later solve.
 """
 
 from __future__ import annotations
