@@ -33,9 +33,10 @@ On the friction problem the reduced systems hold chains of links that are singul
 small diagonal shift (:data:`femgran.fem.friction.SHIFT`); with a relative shift of
 1e-12 the direct solves are too inexact and the active set cycles (measured: 50+ iterations
 at a natural residual of 3e-7 m/s for a layer at rest on a 20° bed, and the same with a
-primal–dual active set method on PETSc); with 1e-9 the natural residual is at 1e-11 m/s in
-2–6 iterations (and in 8–12 in the first outer iteration of a step of the collapse), where the
-reduced residual stalls above ``snes_atol``: the friction's VI therefore stops on a settled
+primal–dual active set method on PETSc); with 1e-9 the active set settles in 2–6 iterations
+for that layer (1–3, and 8–12 in the first outer iteration of a step, in the thesis-grid
+collapse of set 1, with the natural residual at 1e-12–1e-11 m/s), where the reduced residual
+stalls above ``snes_atol``: the friction's VI therefore stops on a settled
 active set (``natural_stop``, :meth:`BoundedVI._converged`), without which its solves ran to
 ``snes_max_it``.
 
@@ -130,8 +131,9 @@ class BoundedVI:
         tol: accepted natural residual (units of F).
         parallel: the linear solve's options on several ranks, over :data:`DEFAULT_OPTIONS`
             and under ``options`` (default :data:`PARALLEL_DIRECT`).
-        natural_stop: stop SNES as soon as the natural residual is below ``tol``
-            (:meth:`_converged`); otherwise SNES runs on to its own tests on the reduced residual.
+        natural_stop: stop SNES where a Newton step left the active set unchanged and the
+            natural residual is below ``tol`` (:meth:`_converged`); otherwise SNES stops on its
+            own tests on the reduced residual alone.
 
     Attributes:
         q: the constant part of F (set its owned values before :meth:`solve`).

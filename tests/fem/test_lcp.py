@@ -64,7 +64,6 @@ def test_bounds_below_the_zero_tolerance_are_reached():
 PIVOT_SCRIPT = '''
 import json
 import numpy as np
-import pytest
 from mpi4py import MPI
 from petsc4py import PETSc
 from femgran.fem.lcp import BoundedVI
