@@ -176,20 +176,22 @@ def test_default_scene_to_rest_fem_against_fv(default_scene_runs):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the FEM comes to rest at 1.37 s after 280 steps, the FV"
-                   " at 1.55 s after 315: their Courant halvings start two steps apart (FV at"
-                   " t = 0.950 s, FEM at 0.960 s, outflow Courant number 1.004)")
+@pytest.mark.xfail(strict=True, reason="the FEM comes to rest at 1.55 s after 315 steps, the FV"
+                   " is not at rest at t = 2 s (top speed 6-35 cm/s in the deposit from 1.3 s"
+                   " on, its front fixed)")
 def test_default_scene_comes_to_rest_at_the_fv_time(default_scene_runs):
-    """The same time to rest (within 0.03 s) — not met. The two runs part by 1e-4 m on the
-    front (the round-off donor flip of the fluid step with friction in air, module docstring);
-    near t = 0.95 s the outflow Courant number of the thinning front sheet crosses 1 two
-    steps apart in the two, so their step halvings (both ``max_halvings`` = 6) and then the creep of
-    the last cells differ: the FEM does 368 sub-steps for 280 steps and comes to rest at 1.37
-    s, the FV 440 for 315 steps and 1.55 s (rest: the largest speed below the scene's rest
-    speed), with the same front and runout. Before the FEM had Courant halvings it did not
-    halve and rested at 1.55 s as the FV."""
+    """The same time to rest (within 0.03 s) — not met. Measured 2026-12-13 (``femgran run
+    set1`` at the demo's resolution, both backends): the FEM comes to rest at 1.55 s after 315
+    steps without a halving; the FV holds its front at 0.5688 m from about 1.3 s, but cells of
+    its deposit keep moving at 6–35 cm/s up to t = 2 s (kinetic energy 0.011 J/m), so it never
+    counts as at rest (cause not investigated). Before (with the FV resting at 1.55 s after 315
+    steps) the FEM rested at 1.37 s: the outflow Courant number of the thinning front sheet
+    crossed 1 two steps apart in the two runs (their fronts 1e-4 m apart by then), so their step
+    halvings and the creep of the last cells differed."""
     _, fe, fv = default_scene_runs
-    assert fe.summary["time_to_rest"] == pytest.approx(fv.summary["time_to_rest"], abs=0.03)
+    rest_fe, rest_fv = fe.summary["time_to_rest"], fv.summary["time_to_rest"]
+    assert rest_fe is not None and rest_fv is not None
+    assert rest_fe == pytest.approx(rest_fv, abs=0.03)
 
 
 SCRIPT = textwrap.dedent(
