@@ -374,7 +374,6 @@ class FluidPhase(Stateful):
         self._u0cell = fem.Function(W)
         self.mixture_residual = 0.0
         self.pivoting_solves = 0  # joint pressure solves that needed the pivoting LU
-        self.joint_assemblies = 0  # assemblies of the joint pressure matrix
         self._joint_key = None  # (face values, donor signs) of the assembled joint matrix
         self._initialised = False
         m = s.m
@@ -768,7 +767,7 @@ class FluidPhase(Stateful):
         J = self.J
         # J depends on the step's responses (fixed in a step), the face values and the donor
         # sides of u_k (side weights): while neither changes, J is the one of the last iteration
-        key = (faces, np.sign(s.u_k.x.array))
+        key = (faces.copy(), np.sign(s.u_k.x.array))
         same = self._joint_key is not None and all(
             np.array_equal(a, b) for a, b in zip(key, self._joint_key))
         if not s.comm.allreduce(same, op=MPI.LAND):
@@ -777,8 +776,7 @@ class FluidPhase(Stateful):
             J.zeroEntries()
             dolfinx.fem.petsc.assemble_matrix(J, self.f_joint)
             J.assemble()
-            self._joint_key = (faces.copy(), key[1])
-            self.joint_assemblies += 1
+            self._joint_key = key
         q = dolfinx.fem.assemble_vector(self.f_joint_rhs)
         q.scatter_reverse(dolfinx.la.InsertMode.add)
         self.vi.q.setArray(q.array[: 2 * nq])

@@ -162,6 +162,7 @@ class BoundedVI:
         self._last_active = None
 
     def _create_snes(self) -> PETSc.SNES:
+        """The SNES VI on ``A`` with this VI's options, residual and stopping test."""
         prefix, merged, natural_stop = self._setup
         snes = PETSc.SNES().create(self.A.getComm())
         snes.setOptionsPrefix(prefix)
@@ -197,14 +198,16 @@ class BoundedVI:
         """
         xnorm, snorm, fnorm = norms
         reasons = PETSc.SNES.ConvergedReason
-        natural = self._natural_residual(*self._bounds)  # also sets self.f = F(x)
+        self._residual(None, self.x, self.f)
         active = self._active(*self._bounds[1:])
         settled = it > 0 and np.array_equal(active, self._last_active)
         settled = self.A.getComm().tompi4py().allreduce(settled, op=MPI.LAND)
         self._last_active = active
         if it == 0:
             self._fnorm0 = fnorm
-        if settled and natural <= self.tol:
+        # the natural residual only for a settled active set (``settled`` is the same on all
+        # ranks, so the collective call is too)
+        if settled and self._natural_residual(*self._bounds) <= self.tol:
             return reasons.CONVERGED_FNORM_ABS  # informative only (see the module docs)
         if not np.isfinite(fnorm):
             return reasons.DIVERGED_FUNCTION_NANORINF
