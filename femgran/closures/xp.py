@@ -30,7 +30,7 @@ class XP:
         sqrt, exp, log, log10, abs: elementwise functions.
         maximum, minimum: elementwise binary max/min.
         where: ``where(cond, a, b)``, elementwise choice.
-        ge, gt, le, lt: comparisons producing a condition for :meth:`where`.
+        eq, ge, gt, le, lt: comparisons producing a condition for :meth:`where`.
         and_, or_: conditions combined.
         pi: the number π.
     """
@@ -44,6 +44,7 @@ class XP:
     maximum: Callable[[Any, Any], Any]
     minimum: Callable[[Any, Any], Any]
     where: Callable[[Any, Any, Any], Any]
+    eq: Callable[[Any, Any], Any]
     ge: Callable[[Any, Any], Any]
     gt: Callable[[Any, Any], Any]
     le: Callable[[Any, Any], Any]
@@ -72,6 +73,7 @@ NP = XP(
     maximum=np.maximum,
     minimum=np.minimum,
     where=_np_where,
+    eq=np.equal,
     ge=np.greater_equal,
     gt=np.greater,
     le=np.less_equal,
@@ -102,6 +104,7 @@ def _make_ufl() -> XP:
         maximum=ufl.max_value,
         minimum=ufl.min_value,
         where=ufl.conditional,
+        eq=ufl.eq,
         ge=ufl.ge,
         gt=ufl.gt,
         le=ufl.le,

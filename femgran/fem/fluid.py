@@ -63,7 +63,9 @@ from petsc4py import PETSc
 
 from femgran.checkpoint import Stateful
 from femgran.closures.drag import drag_function, slip_speed
+from femgran.closures.xp import NP
 from femgran.fem import terms
+from femgran.fem.joint import FacetJoint
 from femgran.fem.lcp import PIVOTING, BoundedVI, set_options
 from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed, _options
 from femgran.fv.fluid import FREE_DONOR_ITERATIONS, INITIAL_PRESSURE_STEPS, MIXTURE_TOL
@@ -346,6 +348,9 @@ class FluidPhase(Stateful):
             sc * room * T[1] * m.dx
             + ufl.dot(self.w_mix("+"), n("+")) * rows_mix * m.dS
             + ufl.dot(s.u_hat("+"), n("+")) * rows_pack * m.dS)
+        # the same operator and right-hand side assembled from the facet arrays (the forms
+        # above define them and are the check, tests/fem/test_joint.py)
+        self.joint = FacetJoint(s, Q2)
         self._build_solvers()
         self._build_geometry()
         # hydrostatic start, ∇p0 = γ0 g, zero in the reference cell
@@ -486,7 +491,8 @@ class FluidPhase(Stateful):
         pc.setPythonContext(context)
         set_options(prefix, opts, ksp.setFromOptions)
         self.ksp = ksp
-        self.J = dolfinx.fem.petsc.create_matrix(self.f_joint)
+        joint = getattr(self, "joint", None)
+        self.J = joint.mat if joint is not None else dolfinx.fem.petsc.create_matrix(self.f_joint)
         prefix, opts = _options(s.scene, "fluid_pressure")
         self.vi = BoundedVI(self.J, prefix, opts, tol=PACKING_TOL)
         self._vi_options = (prefix, opts)
@@ -770,16 +776,14 @@ class FluidPhase(Stateful):
         key = (faces.copy(), np.sign(s.u_k.x.array))
         same = self._joint_key is not None and all(
             np.array_equal(a, b) for a, b in zip(key, self._joint_key))
+        rows = self._joint_rows()
         if not s.comm.allreduce(same, op=MPI.LAND):
-            for f, arr in zip(self.coef, (o * a0 + faces * a1, o * b0 + faces * b1, a1, b1)):
-                f.x.array[:] = arr
-            J.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(J, self.f_joint)
-            J.assemble()
+            joint = self.joint
+            K = [joint.facet_values(arr) for arr in
+                 (o * a0 + faces * a1, o * b0 + faces * b1, a1, b1)]
+            joint.assemble_matrix(np.array(K).reshape(2, 2, -1), *rows)
             self._joint_key = key
-        q = dolfinx.fem.assemble_vector(self.f_joint_rhs)
-        q.scatter_reverse(dolfinx.la.InsertMode.add)
-        self.vi.q.setArray(q.array[: 2 * nq])
+        self.vi.q.setArray(self._joint_rhs(rows))
         diag = J.getDiagonal().getArray(readonly=True)[1::2]
         dmax = s._max(diag)
         candidates = diag > 1e-12 * dmax
@@ -798,6 +802,34 @@ class FluidPhase(Stateful):
                 f"fluid and packing pressures not converged: error {res.error:.2e} after"
                 f" {res.iterations} SNES VI iterations (reason {res.reason})", s.t, s.n, "p0")
         return x[0::2].copy(), x[1::2].copy(), res.iterations
+
+    def _joint_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Row factors ω s of the joint problem's (mixture, packing) rows in the + and − cells.
+
+        The donor weights of ``f_joint``, with the FV's convention where u_k is zero (the low
+        cell is the donor, as in :meth:`_donor`): the form's own test of u_k·n = 0 is decided by
+        the round-off of the neighbouring basis functions at the facet (1e-30, either sign).
+        """
+        s, joint = self.s, self.joint
+        sc_p, sc_m = joint.cell_values(s.scale.x.array)
+        c_p, c_m = joint.cell_values(s.c.x.array)
+        cp, cm = c_p / s.c_star, c_m / s.c_star
+        un = joint.facet_values(s.u_k.x.array)
+        un = np.where(un == 0.0, np.where(joint.facet_values(self._from_low), 1.0, -1.0), un)
+        wp, wm = terms.donor_weights(un, cp, cm,
+                                     np.where(cp >= PACKED, 1.0, 0.0),
+                                     np.where(cm >= PACKED, 1.0, 0.0), NP)
+        return np.array([sc_p, wp * sc_p]), np.array([sc_m, wm * sc_m])
+
+    def _joint_rhs(self, rows) -> np.ndarray:
+        """The joint problem's right-hand side (``f_joint_rhs``) on the owned cells."""
+        s, joint, nq = self.s, self.joint, self.s._nq
+        flux = np.array([joint.facet_values(self.w_mix.x.array),
+                         joint.facet_values(s.u_hat.x.array)])
+        c = s.c.x.array[:nq]
+        room = (s.c_star - c) / (s.c_star * s.dt)
+        cell = np.array([np.zeros(nq), s.scale.x.array[:nq] * room * s.vol.x.array[:nq]])
+        return joint.assemble_vector(flux, *rows, cell)
 
     def _solve_vi(self, x, lower, upper):
         """The joint pressure VI (``vi``, its ``q`` set) from ``x`` (in place), MUMPS fallback."""

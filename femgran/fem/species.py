@@ -153,13 +153,8 @@ def species_side_weights(c, u_dir, n, c_ref: float, packed_share):
     as packed, else 0; a DQ0 function).
     """
     un = ufl.dot(u_dir("+"), n("+"))
-    cp, cm = c("+") / c_ref, c("-") / c_ref
-    plus_donor = ufl.Or(ufl.gt(un, 0.0), ufl.And(ufl.eq(un, 0.0), ufl.gt(cp, cm)))
-    minus_donor = ufl.Or(ufl.lt(un, 0.0), ufl.And(ufl.eq(un, 0.0), ufl.gt(cm, cp)))
-    c_up = ufl.conditional(minus_donor, cm, cp)
-    w_plus = ufl.conditional(plus_donor, c_up, ufl.max_value(c_up, packed_share("+")))
-    w_minus = ufl.conditional(minus_donor, c_up, ufl.max_value(c_up, packed_share("-")))
-    return w_plus, w_minus
+    return terms.donor_weights(un, c("+") / c_ref, c("-") / c_ref, packed_share("+"),
+                               packed_share("-"))
 
 
 def donor_inflow(c, u, q, n, m):

@@ -32,9 +32,12 @@ from __future__ import annotations
 import numpy as np
 import ufl
 
+from femgran.closures.xp import UFL
+
 __all__ = [
     "Measures",
     "donor_outflow",
+    "donor_weights",
     "facet_probe",
     "momentum_transport",
     "momentum_transport_simplex",
@@ -175,6 +178,23 @@ def momentum_transport_simplex(u, v, g, n, m: Measures):
     return cell * m.dx + facet * m.dS_full
 
 
+def donor_weights(un, cp, cm, share_plus, share_minus, xp=UFL):
+    """Donor weights (ω⁺, ω⁻) of facets from their flux sign and the fractions on both sides.
+
+    The core of :func:`side_weights` for UFL expressions (``xp`` = :data:`UFL`) and for arrays
+    of facets (``xp`` = :data:`NP`, :mod:`femgran.fem.joint`): ``un`` is the facet flux from
+    side + to side − (only its sign is used), ``cp``, ``cm`` the fractions of the two cells
+    relative to the packing limit, ``share_plus``, ``share_minus`` the weight a packed receiving
+    cell sees (1 or 0 for one species; a species' share Xα for several).
+    """
+    plus_donor = xp.or_(xp.gt(un, 0.0), xp.and_(xp.eq(un, 0.0), xp.gt(cp, cm)))
+    minus_donor = xp.or_(xp.lt(un, 0.0), xp.and_(xp.eq(un, 0.0), xp.gt(cm, cp)))
+    c_up = xp.where(minus_donor, cm, cp)
+    w_plus = xp.where(plus_donor, c_up, xp.maximum(c_up, share_plus))
+    w_minus = xp.where(minus_donor, c_up, xp.maximum(c_up, share_minus))
+    return w_plus, w_minus
+
+
 def side_weights(c, u_dir, n, c_star: float, packed: float):
     """Donor weights of each facet as seen by its + and − cells (the FV ``_side_weights``).
 
@@ -192,14 +212,9 @@ def side_weights(c, u_dir, n, c_star: float, packed: float):
     """
     un = ufl.dot(u_dir("+"), n("+"))
     cp, cm = c("+") / c_star, c("-") / c_star
-    plus_donor = ufl.Or(ufl.gt(un, 0.0), ufl.And(ufl.eq(un, 0.0), ufl.gt(cp, cm)))
-    minus_donor = ufl.Or(ufl.lt(un, 0.0), ufl.And(ufl.eq(un, 0.0), ufl.gt(cm, cp)))
-    c_up = ufl.conditional(minus_donor, cm, cp)
     packed_p = ufl.conditional(ufl.ge(cp, packed), 1.0, 0.0)
     packed_m = ufl.conditional(ufl.ge(cm, packed), 1.0, 0.0)
-    w_plus = ufl.conditional(plus_donor, c_up, ufl.max_value(c_up, packed_p))
-    w_minus = ufl.conditional(minus_donor, c_up, ufl.max_value(c_up, packed_m))
-    return w_plus, w_minus
+    return donor_weights(un, cp, cm, packed_p, packed_m)
 
 
 def packing_operator(p, q, d, weights, scale, n, m: Measures):
