@@ -63,6 +63,8 @@ FEM_TRANSPORT = ("donor", "dg1-limited", "supg")
 FEM_FRICTION = ("projection", "regularised")
 FV_FRICTION = ("projection", "regularised")
 FRICTION_PRESSURES = ("overburden", "packing")
+#: How a packed cell counts the inflow from an emptier donor (FV, :mod:`femgran.fv.solver`).
+FV_INFLOW = ("packed", "donor")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -189,6 +191,10 @@ class NumericsFV:
     )
     friction_pressure: str = rule(
         "overburden", choices=FRICTION_PRESSURES, doc="pressure that loads Coulomb friction"
+    )
+    inflow: str = rule(
+        "packed", choices=FV_INFLOW,
+        doc="packed cell's inflow weight: 1 (packed) or the donor's c/c* with held empty faces"
     )
 
 

@@ -320,6 +320,8 @@ class FluidPhase(Stateful):
         faces = self._face_values(gr, c_old, uk, vk, frozen_u, frozen_v)
         c_new, uk, vk = s._transport(c_old, uk, vk, dt, faces)
         self.mixture_residual = self._mixture_residual(gr, c_old, faces, uk, vk, wk, zk, dt)
+        if s.num.inflow == "donor":  # faces that carry nothing (after the residual)
+            uk, vk = s._hold_unfed(c_new, uk, vk)
         tim["transport"] = time.perf_counter() - t3
         s.t += dt
         s.n += 1
@@ -515,8 +517,11 @@ class FluidPhase(Stateful):
         hu, hv, hw, hz = hat
         c, cs = s.c, s.c_star
         packed = (c >= PACKED * cs).astype(float)
-        wu_lo, wu_hi = _side_weights(c[:-1, :], c[1:, :], packed[:-1, :], packed[1:, :], uk, cs)
-        wv_lo, wv_hi = _side_weights(c[:, :-1], c[:, 1:], packed[:, :-1], packed[:, 1:], vk, cs)
+        inflow = s.num.inflow
+        wu_lo, wu_hi = _side_weights(c[:-1, :], c[1:, :], packed[:-1, :], packed[1:, :], uk, cs,
+                                     inflow)
+        wv_lo, wv_hi = _side_weights(c[:, :-1], c[:, 1:], packed[:, :-1], packed[:, 1:], vk, cs,
+                                     inflow)
         cu, cv = faces_c
         Du, Dv = gr.div_u(), gr.div_v()
         (Du_lo, Du_hi), (Dv_lo, Dv_hi) = gr.div_u_sides(), gr.div_v_sides()

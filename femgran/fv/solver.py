@@ -220,6 +220,9 @@ def _species_errors(scene: Scene, species) -> list[str]:
                       " use --set physics.collisions=false with several species")
     if scene.numerics.fv.friction != "projection":
         errors.append("numerics.fv.friction: several species need the projection friction")
+    if scene.numerics.fv.inflow != "packed":
+        errors.append("numerics.fv.inflow: several species have the packed inflow weight only;"
+                      " use --set numerics.fv.inflow=packed")
     return errors + mixture_errors(species)
 
 
@@ -534,6 +537,8 @@ class FVSolver(Stateful):
         # (viii) donor-cell transport with the corrected velocities
         t3 = time.perf_counter()
         c_new, uk, vk = self._transport(c_old, uk, vk, dt)
+        if self.num.inflow == "donor":
+            uk, vk = self._hold_unfed(c_new, uk, vk)
         tim["transport"] = time.perf_counter() - t3
         self.t += dt
         self.n += 1
@@ -570,6 +575,27 @@ class FVSolver(Stateful):
             raise _CourantExceeded(float(courant.max()), at)
         c_new = c_old - dt / gr.cell_volume * gr.divergence(flux_u, flux_v)
         return c_new, uk, vk
+
+    def _hold_unfed(self, c, uk, vk):
+        """The velocities of the faces that carry no material held to their cell's motion.
+
+        A face whose donor cell (for its direction, in the fractions ``c``) holds at most
+        EMPTY c* while the cell it points into holds material carries no flux, and no kinetic
+        energy (:meth:`kinetic_energy` weighs faces by their donor), but its momentum equation
+        has the mean mass of its two cells and nothing resists it unless that cell is packed: it
+        fell freely for as long as the run lasted (set 1, a = 3, 2 cm, Δt = 5 ms, k–ε air: 34
+        faces on the top of the resting deposit at 4–7 m/s from t = 1 s, growing as g t; their
+        drag pumped the air at 1.5–2.6 m/s, which kept dilute surface cells moving at 6–35
+        cm/s). Its control volume's material is the upper half of that cell: the face's speed
+        is limited to the cell's own motion the same way, the velocity of its opposite face
+        when it has the same sign, else zero (a cell at rest, or the wall). A falling top cell
+        keeps its top face at its fall speed; no speed is raised. Applied to the state after
+        the transport, so the fluxes and the pressure problem are those of the step; only with
+        ``numerics.fv.inflow = "donor"`` (alone, with the packed inflow weight, the dilute
+        cells above packed ones kept the deposit creeping instead).
+        """
+        return (_hold_unfed_axis(uk, c, EMPTY * self.c_star, 0),
+                _hold_unfed_axis(vk, c, EMPTY * self.c_star, 1))
 
     def _predict(self, m_u, m_v, u_old, v_old, uk, vk, fluxes, p_load, coll=None):
         """Both momentum predictors without pressure (and without projected friction)."""
@@ -805,8 +831,11 @@ class FVSolver(Stateful):
         # then over-counted, never under-counted, so no cell can overfill.
         c, cs = self.c, self.c_star
         packed = (c >= PACKED * cs).astype(float)
-        wu_lo, wu_hi = _side_weights(c[:-1, :], c[1:, :], packed[:-1, :], packed[1:, :], uk, cs)
-        wv_lo, wv_hi = _side_weights(c[:, :-1], c[:, 1:], packed[:, :-1], packed[:, 1:], vk, cs)
+        inflow = self.num.inflow
+        wu_lo, wu_hi = _side_weights(c[:-1, :], c[1:, :], packed[:-1, :], packed[1:, :], uk, cs,
+                                     inflow)
+        wv_lo, wv_hi = _side_weights(c[:, :-1], c[:, 1:], packed[:, :-1], packed[:, 1:], vk, cs,
+                                     inflow)
         (Du_lo, Du_hi), (Dv_lo, Dv_hi) = gr.div_u_sides(), gr.div_v_sides()
         Gu, Gv = gr.grad_u(), gr.grad_v()
         L = -(
@@ -878,10 +907,40 @@ def _solve_momentum(A, b, x0):
     return x
 
 
-def _side_weights(c_lo, c_hi, packed_lo, packed_hi, vel, c_star):
-    """Donor weights of each face as seen by its low-index and high-index cells."""
+def _hold_unfed_axis(vel, c, empty: float, axis: int):
+    """:meth:`FVSolver._hold_unfed` for the interior faces ``vel`` normal to ``axis``.
+
+    ``empty`` is the donor content (EMPTY c*) at or below which a face carries nothing.
+    """
+    n = c.shape[axis]
+    lo, hi = np.take(c, np.arange(n - 1), axis=axis), np.take(c, np.arange(1, n), axis=axis)
+    donor = np.where(vel >= 0.0, lo, hi)
+    unfed = (donor <= empty) & (0.5 * (lo + hi) > empty) & (vel != 0.0)
+    if not unfed.any():
+        return vel
+    pad = [(0, 0), (0, 0)]
+    pad[axis] = (1, 1)
+    walls = np.pad(vel, pad)  # the walls' zero normal velocity at both ends
+    m = vel.shape[axis]
+    beyond_hi = np.take(walls, np.arange(2, m + 2), axis=axis)  # far face of the high cell
+    beyond_lo = np.take(walls, np.arange(0, m), axis=axis)  # far face of the low cell
+    held = np.where(vel > 0.0, np.minimum(np.maximum(beyond_hi, 0.0), vel),
+                    np.maximum(np.minimum(beyond_lo, 0.0), vel))
+    return np.where(unfed, held, vel)
+
+
+def _side_weights(c_lo, c_hi, packed_lo, packed_hi, vel, c_star, inflow: str = "packed"):
+    """Donor weights of each face as seen by its low-index and high-index cells.
+
+    The donor sees c_up/c*; the receiving cell the same, or 1 where it is packed — with
+    ``inflow = "packed"`` for every donor, with ``"donor"`` only for an empty donor (c_up <=
+    EMPTY c*), whose face carries nothing (``numerics.fv.inflow``).
+    """
     forward = vel >= 0.0  # the low-index cell is the donor
     c_up = np.where(forward, c_lo, c_hi) / c_star
+    if inflow == "donor":
+        fed = c_up > EMPTY
+        packed_lo, packed_hi = np.where(fed, 0.0, packed_lo), np.where(fed, 0.0, packed_hi)
     w_lo = np.where(forward, c_up, np.maximum(c_up, packed_lo))
     w_hi = np.where(forward, np.maximum(c_up, packed_hi), c_up)
     return w_lo, w_hi
