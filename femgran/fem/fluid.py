@@ -814,12 +814,16 @@ class FluidPhase(Stateful):
         sc_p, sc_m = joint.cell_values(s.scale.x.array)
         c_p, c_m = joint.cell_values(s.c.x.array)
         cp, cm = c_p / s.c_star, c_m / s.c_star
-        un = joint.facet_values(s.u_k.x.array)
-        un = np.where(un == 0.0, np.where(joint.facet_values(self._from_low), 1.0, -1.0), un)
-        wp, wm = terms.donor_weights(un, cp, cm,
+        wp, wm = terms.donor_weights(self._joint_direction(s.u_k), cp, cm,
                                      np.where(cp >= PACKED, 1.0, 0.0),
                                      np.where(cm >= PACKED, 1.0, 0.0), NP)
         return np.array([sc_p, wp * sc_p]), np.array([sc_m, wm * sc_m])
+
+    def _joint_direction(self, u_dir) -> np.ndarray:
+        """The facet values of ``u_dir`` for the donor weights, ±1 where zero (low cell donor)."""
+        un = self.joint.facet_values(u_dir.x.array)
+        return np.where(un == 0.0, np.where(self.joint.facet_values(self._from_low), 1.0, -1.0),
+                        un)
 
     def _joint_rhs(self, rows) -> np.ndarray:
         """The joint problem's right-hand side (``f_joint_rhs``) on the owned cells."""

@@ -17,8 +17,10 @@ values written in one call) and the right-hand side by bincounts and one reverse
 The UFL forms stay the definition; ``tests/fem/test_joint.py`` checks both agree to round-off
 in serial and on 2 ranks.
 
-Measured (thesis grid of set 1, 17 640 cells, serial, 0.3 → 0.33 s, a second job on the other
-core): the UFL operator 33.9 ms and right-hand side 14.5 ms an assembly.
+Measured (thesis grid of set 1, 17 640 cells, serial, 0.3 → 0.33 s from a checkpoint): the
+operator 4.3 ms and the right-hand side with its row factors 2.2 ms an assembly, against 33.9 and
+14.5 ms for the UFL forms (a second job on the other core); the segment 35.8 s against 38.8 s
+idle, the same front to 10 digits.
 """
 
 from __future__ import annotations
@@ -45,7 +47,6 @@ class FacetJoint:
 
     def __init__(self, solver, space):
         s = solver
-        self.s = s
         imap = space.dofmap.index_map
         nb = self.nb = space.dofmap.index_map_bs
         self._n_owned = imap.size_local

@@ -46,7 +46,10 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from femgran.closures.drag import drag_function, drag_work, slip_speed
+from femgran.closures.xp import NP
+from femgran.fem import terms
 from femgran.fem.fluid import FluidPhase
+from femgran.fem.joint import FacetJoint
 from femgran.fem.lcp import PIVOTING, BoundedVI
 from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed
 from femgran.fem.species import species_side_weights
@@ -114,6 +117,8 @@ class MixtureFluid(FluidPhase):
             rhs = (rhs + s._room[a] / s.vol * T[a + 1] * m.dx
                    + ufl.dot(s._uhats[a]("+"), nrm("+")) * rows[a + 1] * m.dS)
         self.f_joint_rhs = fem.form(rhs)
+        # the same from the facet arrays (the forms define them: tests/fem/test_joint.py)
+        self.joint = FacetJoint(s, self.Qb)
         self._build_block_solvers()
         self._build_geometry()
         xc = s.x_centre.x.array.reshape(-1, 2)
@@ -452,15 +457,13 @@ class MixtureFluid(FluidPhase):
                 self.coef[a + 1][j].x.array[:] = R[:, a + 1, j]
         self.w_mix.x.array[:] = o * cur[0] + sum(f * u for f, u in zip(faces, cur[1:]))
         J = self.J
-        J.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(J, self.f_joint)
-        J.assemble()
-        q = dolfinx.fem.assemble_vector(self.f_joint_rhs)
-        q.scatter_reverse(dolfinx.la.InsertMode.add)
+        rows = self._joint_rows()
+        K = np.array([[self.joint.facet_values(f.x.array) for f in row] for row in self.coef])
+        self.joint.assemble_matrix(K, *rows)
         diag = J.getDiagonal().getArray(readonly=True).reshape(nq, nb)[:, 1:]
         dmax = s._max(diag.ravel())
         candidates = diag > 1e-12 * dmax
-        qq = q.array[: nb * nq].reshape(nq, nb).copy()
+        qq = self._joint_rhs(rows).reshape(nq, nb)
         # rows without donor weights cannot carry pressure (an absent species): held at 0,
         # with F = 1 > 0 there, which keeps them out of SNES VI's reduced (inactive) set
         qq[:, 1:] = np.where(candidates, qq[:, 1:], 1.0)
@@ -488,6 +491,34 @@ class MixtureFluid(FluidPhase):
                 f" {res.iterations} SNES VI iterations (reason {res.reason})", s.t, s.n, "p0")
         x = x.reshape(nq, nb)
         return x[:, 0].copy(), x[:, 1:].copy(), res.iterations
+
+    def _joint_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Row factors of the joint rows (mixture, each species) in the + and − cells.
+
+        ``f_joint``'s: Δt/|K| for the mixture, ωα Δt/(|K| Xα) for species α (its donor weights
+        with the packed share, :func:`femgran.fem.species.species_side_weights`), with the FV's
+        low-cell donor where the species' u_k is zero (:meth:`FluidPhase._joint_rows`).
+        """
+        s, joint = self.s, self.joint
+        sc_p, sc_m = joint.cell_values(s.scale.x.array)
+        plus, minus = [sc_p], [sc_m]
+        for a in range(s.n_species):
+            c_p, c_m = joint.cell_values(s.cs[a].x.array)
+            share_p, share_m = joint.cell_values(s._packed_share[a].x.array)
+            rs_p, rs_m = joint.cell_values(s._row_scale[a].x.array)
+            wp, wm = terms.donor_weights(self._joint_direction(s._uks[a]), c_p / s.c_star,
+                                         c_m / s.c_star, share_p, share_m, NP)
+            plus.append(wp * rs_p)
+            minus.append(wm * rs_m)
+        return np.array(plus), np.array(minus)
+
+    def _joint_rhs(self, rows) -> np.ndarray:
+        """The joint right-hand side (``f_joint_rhs``) on the owned cells, interleaved."""
+        s, joint, nq = self.s, self.joint, self.s._nq
+        flux = np.array([joint.facet_values(self.w_mix.x.array)]
+                        + [joint.facet_values(u.x.array) for u in s._uhats])
+        cell = np.array([np.zeros(nq)] + [r.x.array[:nq] for r in s._room])
+        return joint.assemble_vector(flux, *rows, cell)
 
     def _solve_vi(self, x, lower, upper, weights):
         """The joint VI from ``x`` (in place): PETSc's LU, then MUMPS, then the semismooth VI.

@@ -10,13 +10,15 @@ ROOT = Path(__file__).resolve().parents[2]
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
 
 
-def run_on_ranks(tmp_path: Path, source: str, name: str, ranks: int, timeout: float = 300.0):
-    """Write ``source`` to ``tmp_path/name``, run it on ``ranks`` ranks, return its last JSON."""
+def run_on_ranks(tmp_path: Path, source: str, name: str, ranks: int, timeout: float = 300.0,
+                 args=()):
+    """Write ``source`` to ``tmp_path/name``, run it on ``ranks`` ranks (with the command-line
+    ``args``), return its last JSON."""
     script = tmp_path / name
     script.write_text(source)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)}
-    cmd = [sys.executable, str(script)]
+    cmd = [sys.executable, str(script), *args]
     if ranks > 1:
         cmd = [str(MPIEXEC), "-n", str(ranks)] + cmd
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env,
