@@ -329,7 +329,9 @@ class FluidPhase(Stateful):
         Q2 = fem.functionspace(msh, ("DQ", 0, (2,)))
         self.Q2 = Q2
         P, T = ufl.TrialFunction(Q2), ufl.TestFunction(Q2)
-        self.coef = [fem.Function(V) for _ in range(4)]  # mix0, mix1, a1, b1 per facet
+        # mix0, mix1, a1, b1 per facet: the forms' coefficients (the solver assembles from
+        # arrays, femgran.fem.joint; the forms are the definition and the test)
+        self.coef = [fem.Function(V) for _ in range(4)]
         self.w_mix = fem.Function(V)  # (1 − c̄) Û0 + ĉ Û per facet
         wp, wm = terms.side_weights(s.c, s.u_k, n, s.c_star, PACKED)
         sc = s.scale
@@ -491,8 +493,7 @@ class FluidPhase(Stateful):
         pc.setPythonContext(context)
         set_options(prefix, opts, ksp.setFromOptions)
         self.ksp = ksp
-        joint = getattr(self, "joint", None)
-        self.J = joint.mat if joint is not None else dolfinx.fem.petsc.create_matrix(self.f_joint)
+        self.J = self.joint.mat  # FacetJoint: f_joint assembled from the facet arrays
         prefix, opts = _options(s.scene, "fluid_pressure")
         self.vi = BoundedVI(self.J, prefix, opts, tol=PACKING_TOL)
         self._vi_options = (prefix, opts)

@@ -95,7 +95,8 @@ class MixtureFluid(FluidPhase):
         # the joint pressure problem on (p0, p1..pN): an (N+1)-component DQ0
         self.Qb = fem.functionspace(msh, ("DQ", 0, (nb,)))
         P, T = ufl.TrialFunction(self.Qb), ufl.TestFunction(self.Qb)
-        # coef[k][j] per facet: the row-k volume rate per unit jump of p_j (k = 0 the mixture)
+        # coef[k][j] per facet: the row-k volume rate per unit jump of p_j (k = 0 the mixture);
+        # the forms' coefficients (the solver assembles from arrays: femgran.fem.joint)
         self.coef = [[fem.Function(V) for _ in range(nb)] for _ in range(nb)]
         self.w_mix = fem.Function(V)  # (1 − c̄) Û0 + Σβ ĉβ Ûβ per facet
         jumps = [P[j]("+") - P[j]("-") for j in range(nb)]
@@ -450,15 +451,16 @@ class MixtureFluid(FluidPhase):
         s = self.s
         n, nb, nq = s.n_species, self.nb, s._nq
         s._packing_coefficients(c_old)
-        for j in range(nb):
-            self.coef[0][j].x.array[:] = o * R[:, 0, j] + sum(faces[a] * R[:, a + 1, j]
-                                                              for a in range(n))
-            for a in range(n):
-                self.coef[a + 1][j].x.array[:] = R[:, a + 1, j]
+        # K[i][j]: the row-i volume rate per unit jump of p_j (the values of ``coef`` in f_joint)
+        Rf = R[self.joint.facets]
+        of, ff = self.joint.facet_values(o), [self.joint.facet_values(f) for f in faces]
+        K = np.empty((nb, nb, Rf.shape[0]))
+        K[0] = (of[:, None] * Rf[:, 0, :] + sum(ff[a][:, None] * Rf[:, a + 1, :]
+                                                  for a in range(n))).T
+        K[1:] = np.moveaxis(Rf[:, 1:, :], 0, 2)
         self.w_mix.x.array[:] = o * cur[0] + sum(f * u for f, u in zip(faces, cur[1:]))
         J = self.J
         rows = self._joint_rows()
-        K = np.array([[self.joint.facet_values(f.x.array) for f in row] for row in self.coef])
         self.joint.assemble_matrix(K, *rows)
         diag = J.getDiagonal().getArray(readonly=True).reshape(nq, nb)[:, 1:]
         dmax = s._max(diag.ravel())

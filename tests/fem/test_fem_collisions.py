@@ -184,9 +184,12 @@ def test_default_scene_comes_to_rest_at_the_fv_time(default_scene_runs):
     set1`` at the demo's resolution, both backends): the FEM comes to rest at 1.55 s after 315
     steps without a halving; the FV holds its front at 0.5688 m from about 1.3 s, but cells of
     its deposit keep moving at 6–35 cm/s up to t = 2 s (kinetic energy 0.011 J/m), so it never
-    counts as at rest: since the trace rule of the Courant test (COURANT_TRACE; one commit
-    before it the FV rested at 1.55 s after 315 steps with 440 sub-steps, now 402), the halvings
-    forced by trace cells had held its deposit. Before, the FEM rested at 1.37 s: the outflow
+    counts as at rest. Bisected to the trace rule of the Courant test (COURANT_TRACE; one
+    commit before it the FV rested at 1.55 s after 315 steps with 440 sub-steps, now 402), which
+    only moved the state the creep lands in: the FV's faces without material upwind fall
+    freely on the deposit and drive the air, and its packed cells cap the settling of dilute
+    cells above them (README, the demo; ``numerics.fv.inflow = "donor"`` lets the FV rest at
+    1.95 s, ``tests/fv/test_fv_inflow.py``). Before, the FEM rested at 1.37 s: the outflow
     Courant number of the thinning front sheet crossed 1 two steps apart in the two runs (their
     fronts 1e-4 m apart by then), so their step halvings and the creep of the last cells
     differed."""
