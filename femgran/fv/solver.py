@@ -586,8 +586,8 @@ class FVSolver(Stateful):
         fell freely for as long as the run lasted (set 1, a = 3, 2 cm, Δt = 5 ms, k–ε air:
         32–37 faces on the top of the resting deposit at 4.3 m/s at t = 1 s and 6.7 m/s at
         1.8 s; their drag drove the air at 1.5–2.2 m/s, which kept dilute surface cells moving
-        at 6–35 cm/s). Its control volume's material is the upper half of that cell: the face's speed
-        is limited to the cell's own motion the same way, the velocity of its opposite face
+        at 6–35 cm/s). Its control volume's material is the upper half of that cell: the face's
+        speed is limited to the cell's own motion the same way, the velocity of its opposite face
         when it has the same sign, else zero (a cell at rest, or the wall). A falling top cell
         keeps its top face at its fall speed; no speed is raised. Applied to the state after
         the transport, so the fluxes and the pressure problem are those of the step; only with
