@@ -31,6 +31,41 @@ class Links:
     cells: np.ndarray  # (n_links, 4) cells whose mean pressure loads the link (-1 = none)
     area: float  # m, length of the link's face in 2-D
     mean: sp.csr_matrix  # (n_links, n_cells): the mean over a link's loading cells
+    CT: sp.csr_matrix = field(init=False, repr=False)  # Cᵀ, kept for the impulses Cᵀλ
+    _shared: tuple = field(init=False, repr=False)  # the dof each link shares with the next
+
+    def __post_init__(self):
+        object.__setattr__(self, "CT", self.C.T.tocsr())  # (frozen dataclass)
+        a, b = self.a, self.b
+        if a.size == 0:
+            object.__setattr__(self, "_shared", (np.zeros(0, int), np.zeros(0)))
+            return
+        # link l and l + 1 share at most one dof; C_l,k C_l+1,k is +1 for (a, a) or (b, b)
+        # and −1 for (a, b) or (b, a)
+        a0, a1, b0, b1 = a[:-1], a[1:], b[:-1], b[1:]
+        cases = [(a0 == a1, a0, 1.0), (a0 == b1, a0, -1.0), ((b0 == a1) & (b0 >= 0), b0, -1.0),
+                 ((b0 == b1) & (b0 >= 0), b0, 1.0)]
+        dof, sign = np.full(a0.size, -1), np.zeros(a0.size)
+        for hit, k, sg in cases:
+            dof, sign = np.where(hit, k, dof), np.where(hit, sg, sign)
+        # C M⁻¹ Cᵀ is tridiagonal only if no other two links share a dof
+        gram = (abs(self.C) @ abs(self.C).T).tocoo()
+        if np.any(np.abs(gram.row - gram.col) > 1):
+            raise ValueError("links are not ordered in chains: C M⁻¹ Cᵀ is not tridiagonal")
+        object.__setattr__(self, "_shared", (dof, sign))
+
+    def tridiagonal(self, w: np.ndarray):
+        """C diag(w) Cᵀ as a :class:`~femgran.fv.lcp.Tridiagonal` (bitwise the sparse product).
+
+        Every entry is a sum of at most two products of w with ±1, so it is exact in any order.
+        """
+        from femgran.fv.lcp import Tridiagonal
+
+        w = np.asarray(w, dtype=float).ravel()
+        diag = w[self.a] + np.where(self.b >= 0, w[np.maximum(self.b, 0)], 0.0)
+        dof, sign = self._shared
+        sup = np.where(dof >= 0, sign * w[np.maximum(dof, 0)], 0.0)
+        return Tridiagonal(diag, sup)
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from femgran.fv.lcp import solve_box_qp
+from femgran.fv.lcp import Tridiagonal, solve_box_qp
 
 __all__ = ["pair_tangents", "pair_bounds", "joint_friction", "JointResult", "MAX_SWEEPS",
            "SWEEP_TOL"]
@@ -88,7 +88,7 @@ class JointResult:
     sweeps: int
 
 
-def joint_friction(C, minv, solid, vel, own_bounds, pairs, x0=None, cache=None,
+def joint_friction(links, minv, solid, vel, own_bounds, pairs, x0=None, cache=None,
                    grad_tol=1e-7, sweep_tol=SWEEP_TOL, max_sweeps=MAX_SWEEPS):
     """Solve the friction QP of all species of one velocity component.
 
@@ -101,7 +101,8 @@ def joint_friction(C, minv, solid, vel, own_bounds, pairs, x0=None, cache=None,
     impulses, continues from there).
 
     Args:
-        C: link–dof incidence of the component (n_links × n_dofs).
+        links: the friction links of the component (:class:`~femgran.fv.grid.Links`; C is
+            its link–dof incidence, n_links × n_dofs).
         minv: per-dof inverse mass matrix among the constituents, (n_dofs, K, K) (m/kg);
             the solid species are the columns ``solid``.
         solid: the index in minv of every solid species (N entries).
@@ -118,6 +119,7 @@ def joint_friction(C, minv, solid, vel, own_bounds, pairs, x0=None, cache=None,
     Returns:
         (velocity change of every constituent, K arrays of n_dofs; a :class:`JointResult`).
     """
+    C, CT = links.C, links.CT
     n = len(solid)
     m, nd = C.shape
     K = minv.shape[1]
@@ -125,13 +127,25 @@ def joint_friction(C, minv, solid, vel, own_bounds, pairs, x0=None, cache=None,
     pairs = [pr for pr in pairs if np.any(pr[2] > 0)]  # a pair without contact does nothing
     # dry (no drag coupling): the own QP is one tridiagonal problem per species' chains
     coupled = any(np.any(minv[:, sa, sb] != 0) for sa in solid for sb in solid if sa != sb)
-    Ms = sp.bmat([[sp.diags(minv[:, sa, sb]) for sb in solid] for sa in solid], format="csr")
-    Go = sp.block_diag([C] * n, format="csr")
-    A = (Go @ Ms @ Go.T).tocsr()
-    d = A.diagonal()
-    # chains held at both ends: 1e-10 (as solver._chain_operator); rows of absent species: 1
-    A = (A + sp.diags(np.where(d > 0, 1e-10 * d, 1.0))).tocsr()
     bound = np.concatenate(list(own_bounds))
+
+    def shift(d):
+        # chains held at both ends: 1e-10 (as solver._chain_operator); rows of absent
+        # species: 1
+        return np.where(d > 0, 1e-10 * d, 1.0)
+
+    def chain_op(w):
+        op = links.tridiagonal(w)
+        return Tridiagonal(op.diag + shift(op.diag), op.sup)
+
+    if coupled:
+        Ms = sp.bmat([[sp.diags(minv[:, sa, sb]) for sb in solid] for sa in solid],
+                     format="csr")
+        Go = sp.block_diag([C] * n, format="csr")
+        A = (Go @ Ms @ Go.T).tocsr()
+        A = (A + sp.diags(shift(A.diagonal()))).tocsr()
+    else:
+        own_ops = [chain_op(minv[:, sa, sa]) for sa in solid]
 
     def own_qp(rhs, x_start):
         if coupled:
@@ -141,9 +155,8 @@ def joint_friction(C, minv, solid, vel, own_bounds, pairs, x0=None, cache=None,
         its, ok, e = 0, True, 0.0
         for a in range(n):
             sl = slice(a * m, (a + 1) * m)
-            r = solve_box_qp(A[sl, sl], rhs[sl], -bound[sl], bound[sl],
-                             x0=None if x_start is None else x_start[sl], tridiagonal=True,
-                             grad_tol=grad_tol)
+            r = solve_box_qp(own_ops[a], rhs[sl], -bound[sl], bound[sl],
+                             x0=None if x_start is None else x_start[sl], grad_tol=grad_tol)
             x[sl] = r.x
             its, ok, e = its + r.iterations, ok and r.converged, max(e, r.kkt_error)
         return JointResult(x, its, ok, e, 0)
@@ -156,14 +169,12 @@ def joint_friction(C, minv, solid, vel, own_bounds, pairs, x0=None, cache=None,
     for a, b, _ in pairs:
         w = (minv[:, solid[a], solid[a]] + minv[:, solid[b], solid[b]]
              - minv[:, solid[a], solid[b]] - minv[:, solid[b], solid[a]])
-        op = (C @ sp.diags(w) @ C.T).tocsr()
-        dd = op.diagonal()
-        pair_ops.append((op + sp.diags(np.where(dd > 0, 1e-10 * dd, 1.0))).tocsr())
+        pair_ops.append(chain_op(w))
 
     def pair_impulses():
         imp = [np.zeros(nd) for _ in range(n)]
         for (a, b, _), mu in zip(pairs, mus):
-            t = C.T @ mu
+            t = CT @ mu
             imp[a] = imp[a] - t
             imp[b] = imp[b] + t
         return imp
@@ -177,17 +188,16 @@ def joint_friction(C, minv, solid, vel, own_bounds, pairs, x0=None, cache=None,
     for sweeps in range(1, max_sweeps + 1):
         before = velocities([o + q for o, q in zip(own_imp, pair_impulses())])
         base = velocities(pair_impulses())
-        res = own_qp(Go @ np.concatenate(base), lam)
+        res = own_qp(np.concatenate([C @ v for v in base]), lam)
         iterations += res.iterations
         converged &= res.converged
         err = max(err, res.kkt_error)
         lam = res.x
-        own_imp = [C.T @ lam[a * m:(a + 1) * m] for a in range(n)]
+        own_imp = [CT @ lam[a * m:(a + 1) * m] for a in range(n)]
         for p_i, ((a, b, bd), op) in enumerate(zip(pairs, pair_ops)):
             mus[p_i] = np.zeros(m)
             cur = velocities([o + q for o, q in zip(own_imp, pair_impulses())])
-            r = solve_box_qp(op, C @ (cur[b] - cur[a]), -bd, bd, x0=None, tridiagonal=True,
-                             grad_tol=grad_tol)
+            r = solve_box_qp(op, C @ (cur[b] - cur[a]), -bd, bd, x0=None, grad_tol=grad_tol)
             iterations += r.iterations
             converged &= r.converged
             err = max(err, r.kkt_error)

@@ -18,11 +18,57 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.linalg.lapack import dgtsv
 
-__all__ = ["BoxQPResult", "physical_kkt", "solve_box_qp"]
+__all__ = ["BoxQPResult", "Tridiagonal", "physical_kkt", "solve_box_qp"]
+
+
+class Tridiagonal:
+    """A symmetric tridiagonal matrix held by its diagonal and superdiagonal (friction chains).
+
+    It takes the place of the sparse matrix in :func:`solve_box_qp` (``tridiagonal=True``):
+    the same products, without SciPy's per-call sparse overhead (which dominated the species'
+    friction solves: thousands of small QPs per run). ``A @ x`` sums each row in the order of
+    the CSR matrix that SciPy's product C diag(w) Cᵀ + diag(ε) holds —
+    (A[i, i] x[i] + A[i, i+1] x[i+1]) + A[i, i−1] x[i−1] — so that results are bitwise those of
+    the sparse path it replaces (checked in tests/fv/test_fv_lcp.py).
+    """
+
+    def __init__(self, diag: np.ndarray, sup: np.ndarray):
+        self.diag = np.asarray(diag, dtype=float)
+        self.sup = np.asarray(sup, dtype=float)
+        if self.sup.shape != (max(self.diag.size - 1, 0),):
+            raise ValueError(f"superdiagonal of {self.sup.size} entries for a diagonal of"
+                             f" {self.diag.size}")
+        self.shape = (self.diag.size, self.diag.size)
+
+    def diagonal(self, k: int = 0) -> np.ndarray:
+        """The diagonal (k = 0) or the super/subdiagonal (k = ±1)."""
+        if k == 0:
+            return self.diag
+        if abs(k) == 1:
+            return self.sup
+        raise ValueError(f"a tridiagonal matrix has no diagonal {k}")
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        y = self.diag * x
+        y[:-1] += self.sup * x[1:]
+        y[1:] += self.sup * x[:-1]
+        return y
+
+    def __getitem__(self, key):
+        """A diagonal block ``A[sl, sl]`` (a slice with step 1), as a :class:`Tridiagonal`."""
+        rows, cols = key
+        if rows != cols or not isinstance(rows, slice) or rows.step not in (None, 1):
+            raise IndexError("only diagonal blocks A[sl, sl] of a tridiagonal matrix")
+        start, stop, _ = rows.indices(self.diag.size)
+        return Tridiagonal(self.diag[start:stop], self.sup[start:max(stop - 1, start)])
+
+    def tocsr(self) -> sp.csr_matrix:
+        """The same matrix as CSR."""
+        return sp.diags([self.sup, self.diag, self.sup], [-1, 0, 1], format="csr")
 
 
 @dataclass
@@ -46,7 +92,7 @@ class BoxQPResult:
 
 
 def solve_box_qp(
-    A: sp.spmatrix,
+    A: sp.spmatrix | Tridiagonal,
     b: np.ndarray,
     lower: np.ndarray,
     upper: np.ndarray,
@@ -73,7 +119,8 @@ def solve_box_qp(
         max_iterations: limit of active-set iterations.
         tol: relative KKT tolerance.
         tridiagonal: A is tridiagonal (friction chains): free sets are solved by a banded
-            O(n) solver instead of a sparse factorisation.
+            O(n) solver instead of a sparse factorisation. Implied when A is a
+            :class:`Tridiagonal`.
         grad_tol: absolute tolerance on the gradient A x + b where it should vanish or keep its
             sign (a physical quantity: a relative velocity, a volume rate); when given it
             replaces the scaled test ``tol``.
@@ -86,7 +133,10 @@ def solve_box_qp(
     Returns:
         A :class:`BoxQPResult`.
     """
-    A = sp.csr_matrix(A)
+    if isinstance(A, Tridiagonal):
+        tridiagonal = True
+    elif not (sp.issparse(A) and A.format == "csr"):
+        A = sp.csr_matrix(A)
     n = b.shape[0]
     if n == 0:
         return BoxQPResult(np.zeros(0), np.zeros(0), 0, True, 0.0)
@@ -149,18 +199,19 @@ def _solve_tridiagonal_subset(diag, sup, idx, rhs):
         return rhs / diag[idx]
     consecutive = idx[1:] == idx[:-1] + 1
     off = np.where(consecutive, sup[np.minimum(idx[:-1], sup.size - 1)], 0.0)
-    ab = np.zeros((3, n))
-    ab[0, 1:] = off
-    ab[1] = diag[idx]
-    ab[2, :-1] = off
-    return sla.solve_banded((1, 1), ab, rhs, check_finite=False)
+    # LAPACK's gtsv, as scipy.linalg.solve_banded((1, 1), ...) calls it, without its checks
+    _, _, _, x, info = dgtsv(off, diag[idx], off.copy(), rhs)
+    if info > 0:
+        raise np.linalg.LinAlgError("singular tridiagonal free set")
+    return x
 
 
 def _kkt_error(x, grad, lower, upper, diag, scale) -> float:
     """Largest scaled violation of: x in bounds, grad = 0 where free, sign conditions at bounds."""
     viol_bounds = np.maximum(lower - x, 0) + np.maximum(x - upper, 0)
-    at_lo = np.isclose(x, lower, rtol=0, atol=1e-14 * scale) & np.isfinite(lower)
-    at_up = np.isclose(x, upper, rtol=0, atol=1e-14 * scale) & np.isfinite(upper)
+    atol = 1e-14 * scale  # np.isclose(x, bound, rtol=0, atol) for a finite x, without its cost
+    at_lo = (np.abs(x - lower) <= atol) & np.isfinite(lower)
+    at_up = (np.abs(x - upper) <= atol) & np.isfinite(upper)
     g = grad / diag
     viol_grad = np.where(at_lo, np.maximum(-g, 0), np.where(at_up, np.maximum(g, 0), np.abs(g)))
     viol_grad = np.where(at_lo & at_up, 0.0, viol_grad)  # lower == upper: x is fixed

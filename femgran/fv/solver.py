@@ -48,7 +48,7 @@ import scipy.sparse.linalg as spla
 
 from femgran.checkpoint import Stateful
 from femgran.fv.grid import Grid, Links
-from femgran.fv.lcp import solve_box_qp
+from femgran.fv.lcp import Tridiagonal, solve_box_qp
 from femgran.initial import effective_species, initial_fractions
 from femgran.model import mixture_errors
 from femgran.scene import Scene, SceneError
@@ -800,7 +800,7 @@ class FVSolver(Stateful):
             raise SolverDiverged(
                 f"friction projection did not converge (KKT error {res.kkt_error:.2e})",
                 self.t, self.n, "friction")
-        out = flat + minv * (links.C.T @ res.x)
+        out = flat + minv * (links.CT @ res.x)
         return out.reshape(vel.shape), res.x, res.iterations
 
     def _link_load(self, p_fric, links: Links) -> np.ndarray:
@@ -954,8 +954,8 @@ def _chain_operator(links: Links, mass: np.ndarray):
     picks the smallest such impulse and leaves the velocities unchanged.
     """
     minv = 1.0 / mass.ravel()
-    A = (links.C @ sp.diags(minv) @ links.C.T).tocsr()
-    return (A + sp.diags(1e-10 * A.diagonal())).tocsr(), minv
+    A = links.tridiagonal(minv)
+    return Tridiagonal(A.diag + 1e-10 * A.diag, A.sup), minv
 
 
 def _link_pressure(p_fric: np.ndarray, links: Links) -> np.ndarray:

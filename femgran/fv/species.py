@@ -605,7 +605,7 @@ class FVMixture(FVSolver):
             for a in range(n):
                 minv[:, a, a] = 1.0 / masses[a].ravel()
             changes, res = joint_friction(
-                links.C, minv, list(range(n)), vel, bounds, pairs, x0=lam,
+                links, minv, list(range(n)), vel, bounds, pairs, x0=lam,
                 cache=self._fric_cache.setdefault(comp, {}),
                 grad_tol=FRICTION_TOL * self.num.tol_velocity)
             if not res.converged:

@@ -366,7 +366,7 @@ class MixtureFluid(FluidPhase):
                 lams.append(None)
                 continue
             changes, res = joint_friction(
-                links.C, f.minv, list(range(1, n + 1)), vel[1:], bounds, pairs, x0=lam,
+                links, f.minv, list(range(1, n + 1)), vel[1:], bounds, pairs, x0=lam,
                 cache=self._fric_cache.setdefault(comp, {}),
                 grad_tol=FRICTION_TOL * s.num.tol_velocity)
             if not res.converged:

@@ -177,7 +177,7 @@ def test_interaction_friction_brakes_relative_shear_only():
     inner = links.b >= 0
     for bound, removed in ((1e6, True), (0.1, False)):
         pairs = [(0, 1, np.where(inner, bound, 0.0))]
-        (d0, d1), res = joint_friction(links.C, minv, [0, 1], [u1, u2], zero, pairs)
+        (d0, d1), res = joint_friction(links, minv, [0, 1], [u1, u2], zero, pairs)
         assert res.converged
         np.testing.assert_allclose(m1 * d0 + m2 * d1, 0.0, atol=1e-12)  # action = reaction
         rel = links.C @ ((u2 + d1) - (u1 + d0))
@@ -188,7 +188,7 @@ def test_interaction_friction_brakes_relative_shear_only():
             assert np.all(np.abs(rel[inner]) > 0)
     # uniform relative motion (percolation without relative shear): nothing to brake
     pairs = [(0, 1, np.where(inner, 1e6, 0.0))]
-    (d0, d1), _ = joint_friction(links.C, minv, [0, 1], [np.ones(nd), u2], zero, pairs)
+    (d0, d1), _ = joint_friction(links, minv, [0, 1], [np.ones(nd), u2], zero, pairs)
     np.testing.assert_allclose(d0, 0.0, atol=1e-12)
     np.testing.assert_allclose(d1, 0.0, atol=1e-12)
 
