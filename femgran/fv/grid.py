@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["Grid", "Links"]
+__all__ = ["FaceLaplacian", "Grid", "Links"]
 
 
 @dataclass(frozen=True)
@@ -150,6 +150,10 @@ class Grid:
     def div_v_sides(self) -> tuple[sp.csr_matrix, sp.csr_matrix]:
         """:meth:`div_v` split into the rows of the cell south (−) and north (+) of each face."""
         return self._cached("_dvs", lambda: _split_sides(self.div_v()))
+
+    def face_laplacian(self, n_blocks: int = 1) -> "FaceLaplacian":
+        """The packing LCPs' operator for ``n_blocks`` species (:class:`FaceLaplacian`)."""
+        return self._cached(f"_fl{n_blocks}", lambda: FaceLaplacian(self, n_blocks))
 
     def _cached(self, name, build):
         cache = self.__dict__.setdefault("_cache", {})
@@ -305,3 +309,113 @@ def _split_sides(div: sp.csr_matrix):
     west = sp.csr_matrix((coo.data[low], (coo.row[low], coo.col[low])), shape=shape)
     east = sp.csr_matrix((coo.data[~low], (coo.row[~low], coo.col[~low])), shape=shape)
     return west, east
+
+
+class FaceLaplacian:
+    """The weighted face Laplacians of the packing LCPs, assembled from face arrays.
+
+    One block is −Σ_{u, v} (D_lo diag(ω_lo d) + D_hi diag(ω_hi d)) diag(c) G: the donor-weighted
+    divergence of the velocity response d c ∇p (:meth:`Grid.div_u_sides`, :meth:`Grid.grad_u`).
+    Every entry is formed as SciPy's chain of sparse products forms it — ((D ω d) c) G per face,
+    the two u faces and the two v faces of a cell summed separately, then added — so the
+    values are bitwise those of the products (tests/fv/test_fv_lcp.py); the matrix holds them
+    in a 5-point pattern built once, in column order (the products left rows unsorted, so
+    sums over a row, A x, round differently), exact zeros dropped as the products drop them.
+    It saves the products' per-call overhead (16.5 of 25 s of a profiled dry FV run, the
+    ``dry-a2-2cm`` known-good case). Several blocks (species) share one pattern: block row α,
+    block column β.
+    """
+
+    def __init__(self, grid: Grid, n_blocks: int = 1):
+        self.n_cells = grid.n_cells
+        self.n_blocks = n_blocks
+        self._faces = []
+        for (lo_m, hi_m), g in ((grid.div_u_sides(), grid.grad_u()),
+                                (grid.div_v_sides(), grid.grad_v())):
+            lo, hi = lo_m.tocoo(), hi_m.tocoo()
+            nf = g.shape[0]
+            if not (np.array_equal(np.sort(lo.col), np.arange(nf))
+                    and np.array_equal(np.sort(hi.col), np.arange(nf))):
+                raise ValueError("every face needs one cell on each side")
+            cell_lo, d_lo = np.empty(nf, int), np.empty(nf)
+            cell_hi, d_hi = np.empty(nf, int), np.empty(nf)
+            cell_lo[lo.col], d_lo[lo.col] = lo.row, lo.data
+            cell_hi[hi.col], d_hi[hi.col] = hi.row, hi.data
+            gc = g.tocoo()
+            g_lo, g_hi = np.zeros(nf), np.zeros(nf)
+            at_lo = gc.col == cell_lo[gc.row]
+            g_lo[gc.row[at_lo]] = gc.data[at_lo]
+            g_hi[gc.row[~at_lo]] = gc.data[~at_lo]
+            step = grid.ny if not self._faces else 1  # u faces join cells ny apart, v faces 1
+            if not np.array_equal(cell_hi - cell_lo, np.full(nf, step)):
+                raise ValueError("faces out of the grid's order")
+            self._faces.append((cell_lo, cell_hi, d_lo, d_hi, g_lo, g_hi))
+        # the pattern of one block row: per cell, in column order, its W, S, C, N, E neighbours
+        ny, n = grid.ny, grid.n_cells
+        cell = np.arange(n)
+        offsets = np.array([-ny, -1, 0, 1, ny])
+        i, j = np.divmod(cell, ny)
+        inside = np.stack([i > 0, j > 0, np.ones(n, bool), j < ny - 1, i < grid.nx - 1], 1)
+        self._inside = inside
+        cols = cell[:, None] + offsets[None, :]
+        # all blocks of a block row, block by block: (n, n_blocks, 5) slots per row
+        self._cols = (np.arange(n_blocks)[None, :, None] * n + cols[:, None, :])
+        self._slot_ok = np.broadcast_to(inside[:, None, :], self._cols.shape)
+
+    def block(self, weights, c=None) -> np.ndarray:
+        """One block's values in the 5-point slots, shape (n_cells, 5).
+
+        Args:
+            weights: (ω_lo d, ω_hi d) of the u faces and of the v faces: four face arrays.
+            c: (c_u, c_v), the face factor (a species' volume fraction, or the void fraction),
+                or None (none: the monodisperse operator).
+        """
+        n = self.n_cells
+        vals = np.zeros((n, 5))
+        diag = []
+        for k, (cell_lo, cell_hi, d_lo, d_hi, g_lo, g_hi) in enumerate(self._faces):
+            t_lo = d_lo * np.ravel(weights[2 * k])
+            t_hi = d_hi * np.ravel(weights[2 * k + 1])
+            if c is not None:
+                t_lo, t_hi = t_lo * np.ravel(c[k]), t_hi * np.ravel(c[k])
+            # a cell's two faces of this direction (as the lo and as the hi cell)
+            diag.append(np.bincount(cell_lo, t_lo * g_lo, minlength=n)
+                        + np.bincount(cell_hi, t_hi * g_hi, minlength=n))
+            far, near = (4, 0) if k == 0 else (3, 1)  # E/W for u faces, N/S for v faces
+            vals[cell_lo, far] = -(t_lo * g_hi)
+            vals[cell_hi, near] = -(t_hi * g_lo)
+        vals[:, 2] = -(diag[0] + diag[1])
+        return vals
+
+    def matrix(self, blocks, scale=None, rows=None) -> sp.csr_matrix:
+        """The (n_blocks · n_cells)² matrix of the blocks, restricted to ``rows`` (a mask).
+
+        Args:
+            blocks: ``blocks[a][b]``, each from :meth:`block` (or a sum of two of them).
+            scale: per-row factors (applied as diag(scale) @ L), or None.
+            rows: boolean mask of the rows and columns to keep, or None (all).
+        """
+        nb, n = self.n_blocks, self.n_cells
+        vals = np.stack([np.stack([blocks[a][b] for b in range(nb)], 1) for a in range(nb)])
+        vals = vals.reshape(nb * n, nb, 5)
+        if scale is not None:
+            vals = scale[:, None, None] * vals
+        cols = np.tile(self._cols, (nb, 1, 1))
+        keep = np.tile(self._slot_ok, (nb, 1, 1)) & (vals != 0.0)
+        row_of = np.broadcast_to(np.arange(nb * n)[:, None, None], keep.shape)
+        if rows is not None:
+            keep &= rows[row_of] & rows[np.where(keep, cols, 0)]
+            new = np.cumsum(rows) - 1
+            cols = new[np.where(keep, cols, 0)]
+            size = int(rows.sum())
+            counts = keep.reshape(nb * n, -1).sum(1)[rows]
+        else:
+            size = nb * n
+            counts = keep.reshape(nb * n, -1).sum(1)
+        indptr = np.concatenate([[0], np.cumsum(counts)])
+        return sp.csr_matrix((vals[keep], cols[keep], indptr), shape=(size, size))
+
+    def diagonal(self, blocks, scale=None) -> np.ndarray:
+        """The diagonal of :meth:`matrix` (all rows)."""
+        d = np.concatenate([blocks[a][a][:, 2] for a in range(self.n_blocks)])
+        return d if scale is None else scale * d

@@ -25,6 +25,10 @@ from scipy.linalg.lapack import dgtsv
 __all__ = ["BoxQPResult", "Tridiagonal", "physical_kkt", "solve_box_qp"]
 
 
+#: Relative round-off of a row of A x + b (a few terms of doubles): 8 ε.
+ROUNDOFF = 8.0 * np.finfo(float).eps
+
+
 class Tridiagonal:
     """A symmetric tridiagonal matrix held by its diagonal and superdiagonal (friction chains).
 
@@ -123,7 +127,11 @@ def solve_box_qp(
             :class:`Tridiagonal`.
         grad_tol: absolute tolerance on the gradient A x + b where it should vanish or keep its
             sign (a physical quantity: a relative velocity, a volume rate); when given it
-            replaces the scaled test ``tol``.
+            replaces the scaled test ``tol``. A row's residual is not asked to be below the
+            round-off of its own evaluation, :data:`ROUNDOFF` (|A||x| + |b|): a trace's floor
+            mass makes friction rows of 1e10 m/s terms that cancel (dry A1.4 trace scene,
+            tests/fv/test_fv_species.py: a settled active set with 5.7e-6 m/s left, 2 ulps
+            of its 2.2e10 m/s terms, against 1e-7).
         cache: a dict kept by the caller between calls: the sparse factorisation of the last
             free-set matrix is reused when the matrix and the free set are unchanged (the
             common case near convergence of an outer iteration).
@@ -170,6 +178,10 @@ def solve_box_qp(
     if grad_tol is not None:
         err = _kkt_error(x, grad, lower, upper, np.ones_like(diag), 1.0)
         converged = err <= grad_tol
+        if not converged:  # above the tolerance only by the round-off of A x + b?
+            noise = ROUNDOFF * (_abs_product(A, x) + np.abs(b))
+            converged = _kkt_error(x, grad, lower, upper, np.ones_like(diag), 1.0,
+                                   noise) <= grad_tol
     else:
         err = _kkt_error(x, grad, lower, upper, diag, scale)
         converged = err <= tol
@@ -206,8 +218,19 @@ def _solve_tridiagonal_subset(diag, sup, idx, rhs):
     return x
 
 
-def _kkt_error(x, grad, lower, upper, diag, scale) -> float:
-    """Largest scaled violation of: x in bounds, grad = 0 where free, sign conditions at bounds."""
+def _abs_product(A, x) -> np.ndarray:
+    """|A| |x|, the size of the terms of every row of A x."""
+    ax = np.abs(x)
+    if isinstance(A, Tridiagonal):
+        return Tridiagonal(np.abs(A.diag), np.abs(A.sup)) @ ax
+    return abs(A) @ ax
+
+
+def _kkt_error(x, grad, lower, upper, diag, scale, noise=0.0) -> float:
+    """Largest scaled violation of: x in bounds, grad = 0 where free, sign conditions at bounds.
+
+    ``noise``: per row, the part of the gradient's violation that is round-off (not counted).
+    """
     viol_bounds = np.maximum(lower - x, 0) + np.maximum(x - upper, 0)
     atol = 1e-14 * scale  # np.isclose(x, bound, rtol=0, atol) for a finite x, without its cost
     at_lo = (np.abs(x - lower) <= atol) & np.isfinite(lower)
@@ -215,6 +238,7 @@ def _kkt_error(x, grad, lower, upper, diag, scale) -> float:
     g = grad / diag
     viol_grad = np.where(at_lo, np.maximum(-g, 0), np.where(at_up, np.maximum(g, 0), np.abs(g)))
     viol_grad = np.where(at_lo & at_up, 0.0, viol_grad)  # lower == upper: x is fixed
+    viol_grad = np.maximum(viol_grad - noise / diag, 0.0)
     return float(np.max(viol_bounds + viol_grad) / scale)
 
 

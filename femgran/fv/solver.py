@@ -837,22 +837,18 @@ class FVSolver(Stateful):
         wv_lo, wv_hi = _side_weights(c[:, :-1], c[:, 1:], packed[:, :-1], packed[:, 1:], vk, cs,
                                      inflow)
         (Du_lo, Du_hi), (Dv_lo, Dv_hi) = gr.div_u_sides(), gr.div_v_sides()
-        Gu, Gv = gr.grad_u(), gr.grad_v()
-        L = -(
-            (Du_lo @ sp.diags((wu_lo * du).ravel()) + Du_hi @ sp.diags((wu_hi * du).ravel())) @ Gu
-            + (Dv_lo @ sp.diags((wv_lo * dv).ravel()) + Dv_hi @ sp.diags((wv_hi * dv).ravel()))
-            @ Gv
-        )
-        L = L.tocsr()
+        # L = −Σ (D_lo diag(ω_lo d) + D_hi diag(ω_hi d)) G over the u and v faces
+        fl = gr.face_laplacian()
+        L = [[fl.block((wu_lo * du, wu_hi * du, wv_lo * dv, wv_hi * dv))]]
         r = (self.c_star - self.c) / (self.c_star * self._h) * gr.cell_volume
         q = (r.ravel() + Du_lo @ (wu_lo * hat_u).ravel() + Du_hi @ (wu_hi * hat_u).ravel()
              + Dv_lo @ (wv_lo * hat_v).ravel() + Dv_hi @ (wv_hi * hat_v).ravel())
-        diag = L.diagonal()
+        diag = fl.diagonal(L)
         cand = diag > 1e-12 * diag.max(initial=0.0)  # cells that a flux can reach
         p = np.zeros(gr.n_cells)
         if not cand.any():
             return p.reshape(pk.shape), 0
-        Lc = L[cand][:, cand]
+        Lc = fl.matrix(L, rows=cand)
         res = solve_box_qp(Lc, q[cand], np.zeros(cand.sum()), np.full(cand.sum(), np.inf),
                            x0=pk.ravel()[cand],
                            grad_tol=PACKING_TOL * gr.cell_volume / self._h,

@@ -46,7 +46,6 @@ import time
 from contextlib import contextmanager
 
 import numpy as np
-import scipy.sparse as sp
 
 from femgran.closures.packing import (
     large_fraction,
@@ -661,8 +660,8 @@ class FVMixture(FVSolver):
         n = len(self.species)
         cs, cref, dt, vol = self.cs, self.c_star, self._h, gr.cell_volume
         share, deficit = self._arrival_shares(uk, vk)
-        Gu, Gv = gr.grad_u(), gr.grad_v()
         (Du_lo, Du_hi), (Dv_lo, Dv_hi) = gr.div_u_sides(), gr.div_v_sides()
+        fl = gr.face_laplacian(n)
         blocks = [[None] * n for _ in range(n)]
         q = []
         for a in range(n):
@@ -675,33 +674,29 @@ class FVMixture(FVSolver):
             wv_lo, wv_hi = _species_weights(cs[a][:, :-1], cs[a][:, 1:], packed[:, :-1],
                                             packed[:, 1:], share[a][:, :-1], share[a][:, 1:],
                                             vk[a], cref)
-            Wu = Du_lo @ sp.diags((wu_lo * du[a]).ravel()) + Du_hi @ sp.diags((wu_hi * du[a])
-                                                                                .ravel())
-            Wv = Dv_lo @ sp.diags((wv_lo * dv[a]).ravel()) + Dv_hi @ sp.diags((wv_hi * dv[a])
-                                                                                .ravel())
-            cross = -(Wu @ sp.diags(cu[a].ravel()) @ Gu + Wv @ sp.diags(cv[a].ravel()) @ Gv)
-            own = -(Wu @ sp.diags(c0u.ravel()) @ Gu + Wv @ sp.diags(c0v.ravel()) @ Gv)
+            # −Σ W diag(c) G with W = D_lo diag(ω_lo d) + D_hi diag(ω_hi d) (grid.FaceLaplacian)
+            weights = (wu_lo * du[a], wu_hi * du[a], wv_lo * dv[a], wv_hi * dv[a])
+            cross = fl.block(weights, (cu[a], cv[a]))
+            own = fl.block(weights, (c0u, c0v))
             for b in range(n):
                 blocks[a][b] = cross + own if a == b else cross
             r = deficit[a] * vol / dt
             q.append(r.ravel() + Du_lo @ (wu_lo * hat_u[a]).ravel()
                      + Du_hi @ (wu_hi * hat_u[a]).ravel() + Dv_lo @ (wv_lo * hat_v[a]).ravel()
                      + Dv_hi @ (wv_hi * hat_v[a]).ravel())
-        L = sp.bmat(blocks, format="csr")
         q = np.concatenate(q)
         # rows scaled by 1/Xα: each species' row then has the monodisperse scale, and the
         # matrix is nearly symmetric (it is for identical species of uniform share)
         scale = 1.0 / np.maximum(share.reshape(n, -1), 1e-12).ravel()
-        L = (sp.diags(scale) @ L).tocsr()
         q = scale * q
-        diag = L.diagonal()
+        diag = fl.diagonal(blocks, scale)
         # rows that can carry pressure: with donor weights, and no trace in a dilute mixture
         cand = (diag > 1e-12 * diag.max(initial=0.0)) & ~pressureless(
             cs, self._arrive, cref).ravel()
         p = np.zeros(n * gr.n_cells)
         if not cand.any():
             return p.reshape(pk.shape), 0
-        Lc = L[cand][:, cand]
+        Lc = fl.matrix(blocks, scale=scale, rows=cand)
         lower, upper = np.zeros(cand.sum()), np.full(cand.sum(), np.inf)
         tol = PACKING_TOL * vol / dt
         res = solve_box_qp(Lc, q[cand], lower, upper, x0=pk.ravel()[cand], grad_tol=tol,

@@ -49,3 +49,80 @@ def test_links_that_are_not_chains_are_refused():
     with pytest.raises(ValueError, match="not tridiagonal"):
         Links(a=a, b=b, C=C, cells=-np.ones((3, 4), int), area=1.0,
               mean=sp.csr_matrix((3, 1)))
+
+
+def _canonical(A):
+    A = A.tocsr()
+    A.sort_indices()
+    return A
+
+
+def _identical(A, B):
+    return (A.shape == B.shape and np.array_equal(A.indptr, B.indptr)
+            and np.array_equal(A.indices, B.indices) and np.array_equal(A.data, B.data))
+
+
+@pytest.mark.parametrize("n_species", [1, 2, 3])
+def test_face_laplacian_is_bitwise_the_sparse_products(n_species):
+    """The packing LCPs' operator from face arrays: the entries (and the pattern without exact
+    zeros) of the sparse products −Σ (D_lo ω_lo d + D_hi ω_hi d) diag(c) G it replaces, with
+    the species' blocks (cross + own on the diagonal), row scaling and row selection."""
+    rng = np.random.default_rng(7)
+    gr = Grid(17, 11, 0.9, 0.55)
+    (Du_lo, Du_hi), (Dv_lo, Dv_hi) = gr.div_u_sides(), gr.div_v_sides()
+    Gu, Gv = gr.grad_u(), gr.grad_v()
+
+    def face(n):  # weights of many scales, a third of them zero (empty donors)
+        x = rng.uniform(0, 1, n) * 10.0 ** rng.integers(-6, 3, n)
+        return np.where(rng.uniform(size=n) < 0.3, 0.0, x)
+
+    fl = gr.face_laplacian(n_species)
+    c0 = (face(gr.n_u), face(gr.n_v))
+    ref = [[None] * n_species for _ in range(n_species)]
+    got = [[None] * n_species for _ in range(n_species)]
+    for a in range(n_species):
+        wts = (face(gr.n_u), face(gr.n_u), face(gr.n_v), face(gr.n_v))
+        ca = (face(gr.n_u), face(gr.n_v))
+        Wu = Du_lo @ sp.diags(wts[0]) + Du_hi @ sp.diags(wts[1])
+        Wv = Dv_lo @ sp.diags(wts[2]) + Dv_hi @ sp.diags(wts[3])
+        if n_species == 1:  # the monodisperse operator: no face factor
+            ref[0][0] = -(Wu @ Gu + Wv @ Gv)
+            got[0][0] = fl.block(wts)
+            break
+        cross = -(Wu @ sp.diags(ca[0]) @ Gu + Wv @ sp.diags(ca[1]) @ Gv)
+        own = -(Wu @ sp.diags(c0[0]) @ Gu + Wv @ sp.diags(c0[1]) @ Gv)
+        g_cross, g_own = fl.block(wts, ca), fl.block(wts, c0)
+        for b in range(n_species):
+            ref[a][b] = cross + own if a == b else cross
+            got[a][b] = g_cross + g_own if a == b else g_cross
+    scale = rng.uniform(1.0, 100.0, n_species * gr.n_cells) if n_species > 1 else None
+    L = sp.bmat(ref, format="csr")
+    if scale is not None:
+        L = sp.diags(scale) @ L
+    L = _canonical(L)
+    assert _identical(fl.matrix(got, scale=scale), L)
+    assert np.array_equal(fl.diagonal(got, scale), L.diagonal())
+    rows = L.diagonal() > 1e-2 * L.diagonal().max()
+    assert 0 < rows.sum() < rows.size
+    assert _identical(fl.matrix(got, scale=scale, rows=rows), _canonical(L[rows][:, rows]))
+
+
+def test_friction_rows_of_a_trace_converge_to_their_round_off_not_below():
+    """Rows of 1e10 m/s terms (a trace's floor mass, dry A1.4 trace scene) cancel to a few ulps
+    (~1e-6 m/s), above the 1e-7 m/s tolerance: the box QP counts that as converged, and still
+    refuses an iterate whose active set is wrong (violations far above the round-off)."""
+    rng = np.random.default_rng(11)
+    n = 60
+    diag = rng.uniform(1e8, 1e9, n)
+    sup = -0.45 * np.minimum(diag[:-1], diag[1:])
+    A = Tridiagonal(diag, sup)
+    b = rng.uniform(-4e10, 4e10, n)
+    free = solve_box_qp(A, b, np.full(n, -np.inf), np.full(n, np.inf), grad_tol=1e-7)
+    grad = A @ free.x + b
+    assert np.abs(grad).max() > 1e-7  # the plain test cannot pass: round-off alone
+    assert free.converged
+    bound = np.full(n, 20.0)  # about half of the links at their bound
+    boxed = solve_box_qp(A, b, -bound, bound, grad_tol=1e-7)
+    assert boxed.converged and 0 < np.sum(np.abs(boxed.x) == 20.0) < n
+    cut = solve_box_qp(A, b, -bound, bound, grad_tol=1e-7, max_iterations=1)
+    assert not cut.converged and cut.kkt_error > 1.0

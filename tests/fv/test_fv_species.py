@@ -254,8 +254,13 @@ def test_a_dry_trace_of_large_grains_in_packed_fines_carries_no_momentum():
     50th iteration and to the 300th; the fluid twin's docstring says the same), so its iterate
     depends on round-off. Measured on an AMD EPYC (2026-12-13): the trace holds 8.5e-6 after
     the 4 steps (the Intel Xeon of the earlier runs: 1.08e-11), 1.7e-11 with 300 iterations;
-    barrier 2.4 kPa, fastest mixture face 0.18 m/s. So the test asks what the rule guarantees
-    on any machine: the trace is not driven out (it only receives) and nothing runs away.
+    barrier 2.4 kPa, fastest mixture face 0.18 m/s. With the packing rows summed in column
+    order (:class:`femgran.fv.grid.FaceLaplacian`, a round-off change) the iterate of step 2
+    gave the trace's friction rows terms of 2.2e10 m/s that cancel to 2 ulps (5.7e-6 m/s,
+    against the QP's 1e-7): the QP now counts a row's own round-off as converged
+    (:data:`femgran.fv.lcp.ROUNDOFF`); the trace then holds 2.2e-9. So the test asks what the
+    rule guarantees on any machine: the trace is not driven out (it only receives) and nothing
+    runs away.
     """
     sol = trace_in_packed_fines(["physics.fluid=none"])  # 4 steps, 0.01 s
     assert isinstance(sol, FVMixture) and sol.fluid is None
