@@ -356,7 +356,6 @@ class FaceLaplacian:
         offsets = np.array([-ny, -1, 0, 1, ny])
         i, j = np.divmod(cell, ny)
         inside = np.stack([i > 0, j > 0, np.ones(n, bool), j < ny - 1, i < grid.nx - 1], 1)
-        self._inside = inside
         cols = cell[:, None] + offsets[None, :]
         # all blocks of a block row, block by block: (n, n_blocks, 5) slots per row
         self._cols = (np.arange(n_blocks)[None, :, None] * n + cols[:, None, :])
