@@ -145,10 +145,19 @@ def pressureless(cs: np.ndarray, arrive: np.ndarray, c_ref: float) -> np.ndarray
 
 
 def held_out(c_face, total_face, c_ref: float):
-    """Faces where a species is present in a dense mixture, but only as a trace there.
+    """Faces of a dense mixture where a species is only a trace, or absent.
 
     There the dry step gives the species no velocity and no pressure correction (its floor
-    mass would otherwise take the packing pressures' gradients). Elsewhere the species keeps
+    mass would otherwise take the packing pressures' gradients). Absent species too: between
+    two cells without it a face carries none of it in the step, but its floor-mass velocity
+    took the gradient of the species' own packing pressure (5e5–1e6 m/s) and entered that
+    species' packing rows through a packed receiving cell's weight (its arrival share): in the
+    dry trace scene (large grains packed on packed fines, tests/fv/test_fv_species.py) the
+    large grains' rows in the fines' top row and the fines' beside them switched between 0 and
+    0.2–0.8 kPa every iteration, and the first step ended unconverged at 50 iterations (a
+    limit cycle); holding those faces it converges in 20. Dry A1.6 (2 cm, to 0.6 s): 12 of 240
+    steps unconverged against 18, 116 s against 138 s, x_F 0.4681 against 0.4677 m; dry A1.4
+    and the A1.4 deposit-layering scene unchanged to the last digit. Elsewhere the species keeps
     the scheme's treatment without traces, its velocity reset only at the transport where the
     mixture is empty or the species absent: split species remain the monodisperse scheme, and
     a species entering the dilute front of another (no packing pressure there) is not stopped
@@ -157,7 +166,7 @@ def held_out(c_face, total_face, c_ref: float):
 
     Args: as :func:`carried`.
     """
-    present = (total_face > DENSE * c_ref) & (c_face > ABSENT * c_ref)
+    present = total_face > DENSE * c_ref
     return present & ~carried(c_face, total_face, c_ref)
 
 

@@ -11,7 +11,10 @@ from femgran.fv.solver import FVSolver
 
 
 def trace_in_packed_fines(extra, steps: int = 4):
-    """The solver after ``steps`` steps of 2.5 ms from the trace state (``extra``: overrides)."""
+    """The solver after ``steps`` steps of 2.5 ms from the trace state (``extra``: overrides).
+
+    ``sol.step_infos`` holds the steps' :class:`~femgran.fv.solver.StepInfo`.
+    """
     s = scenes.get("A1.4", [*extra, "initial.aspect_ratio=2", "initial.x0=0.1",
                             "geometry.length=0.2", "numerics.fv.dx=0.02"])
     sol = FVSolver(s)
@@ -23,6 +26,5 @@ def trace_in_packed_fines(extra, steps: int = 4):
     sol._sync()
     sol.masses0 = sol.masses()
     sol.mass0 = sum(sol.masses0)
-    for _ in range(steps):
-        sol.step()
+    sol.step_infos = [sol.step() for _ in range(steps)]
     return sol

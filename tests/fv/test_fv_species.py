@@ -13,7 +13,7 @@ from _traces import trace_in_packed_fines
 from femgran import scenes
 from femgran.diagnostics import segregation_index, species_centres, top_layer_thickness
 from femgran.fv.solver import FVSolver
-from femgran.fv.species import FVMixture, species_limits
+from femgran.fv.species import FVMixture, held_out, species_limits
 from femgran.run import run
 from femgran.scene import SceneError
 
@@ -249,24 +249,39 @@ def test_a_dry_trace_of_large_grains_in_packed_fines_carries_no_momentum():
     there are held at p = 0): barrier 2.03 kPa, trace 1.08e-11, the large grains' fastest face
     0.078 m/s, the mixture's 0.15 m/s.
 
-    How much the trace receives is not a result of the scheme: the first step's outer iteration
-    does not converge (a limit cycle at the column's edge, velocity changes of 1–7 cm/s to the
-    50th iteration and to the 300th; the fluid twin's docstring says the same), so its iterate
-    depends on round-off. Measured on an AMD EPYC (2026-12-13): the trace holds 8.5e-6 after
-    the 4 steps (the Intel Xeon of the earlier runs: 1.08e-11), 1.7e-11 with 300 iterations;
-    barrier 2.4 kPa, fastest mixture face 0.18 m/s. With the packing rows summed in column
-    order (:class:`femgran.fv.grid.FaceLaplacian`, a round-off change) the iterate of step 2
-    gave the trace's friction rows terms of 2.2e10 m/s that cancel to 2 ulps (5.7e-6 m/s,
-    against the QP's 1e-7): the QP now counts a row's own round-off as converged
-    (:data:`femgran.fv.lcp.ROUNDOFF`); the trace then holds 2.2e-9. So the test asks what the
-    rule guarantees on any machine: the trace is not driven out (it only receives) and nothing
-    runs away.
+    How much the trace received was not a result of the scheme while the first step's outer
+    iteration did not converge (a limit cycle at the column's edge, velocity changes of 1–7 cm/s
+    to the 50th iteration and to the 300th), so its iterate depended on round-off: measured on
+    an AMD EPYC (2026-12-13) the trace held 8.5e-6 after the 4 steps (the Intel Xeon of the
+    earlier runs: 1.08e-11), 1.7e-11 with 300 iterations. The cycle was the large grains' own
+    packing rows in the fines' top row, fed through a packed receiving cell's weight by the
+    floor-mass velocities (5e5–1e6 m/s) of the large grains on faces between fines cells that
+    hold none of them; since such faces are held too (:func:`femgran.fv.species.held_out`) the
+    four steps converge in 20, 6, 7 and 4 iterations: barrier 1.25 kPa, the trace 1.11e-11
+    (it only receives), fastest mixture face 0.092 m/s. (In the cycle, with the packing rows
+    summed in column order, the iterate once gave the trace's friction rows terms of 2.2e10 m/s
+    that cancel to 2 ulps: :data:`femgran.fv.lcp.ROUNDOFF`.) The test asks what the rules guarantee
+    on any machine: every step converges, the trace is not driven out and nothing runs away.
     """
     sol = trace_in_packed_fines(["physics.fluid=none"])  # 4 steps, 0.01 s
     assert isinstance(sol, FVMixture) and sol.fluid is None
+    assert all(info.converged for info in sol.step_infos)
     assert sol.ps[1][2, 4] > 1e3  # the barrier at the trace
     assert sol.cs[1][2, 4] >= 1e-11  # held, not driven out
     assert max(np.abs(sol.us[1]).max(), np.abs(sol.vs[1]).max()) < 2.0
     assert sol.max_speed() < 0.5
     for m, m0 in zip(sol.masses(), sol.masses0):
         assert abs(m / m0 - 1) < 1e-12
+
+
+def test_held_out_faces_are_traces_and_absent_species_of_a_dense_mixture():
+    c_star = 0.6
+    # faces: (species 0, species 1) fractions; a dense mixture is Σ c > 0.1 c*
+    faces = np.array([[0.5, 1e-9],     # dense, species 1 a trace: held
+                      [0.5, 0.0],      # dense, species 1 absent: held
+                      [0.01, 0.0],     # dilute (Σ c = 0.017 c*), species 1 absent: kept free
+                      [0.3, 0.2],      # dense, both carried: free
+                      [0.0, 0.0]]).T   # empty: free (the transport resets it)
+    got = held_out(faces, faces.sum(0), c_star)
+    assert got[1].tolist() == [True, True, False, False, False]
+    assert got[0].tolist() == [False, False, False, False, False]
