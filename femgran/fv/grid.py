@@ -13,7 +13,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from femgran.fv.lcp import Tridiagonal
+
 __all__ = ["FaceLaplacian", "Grid", "Links"]
+
+#: Relative diagonal shift of the friction chains' C M⁻¹ Cᵀ (:meth:`Links.chain_operator`).
+CHAIN_SHIFT = 1.0e-10
 
 
 @dataclass(frozen=True)
@@ -59,13 +64,23 @@ class Links:
 
         Every entry is a sum of at most two products of w with ±1, so it is exact in any order.
         """
-        from femgran.fv.lcp import Tridiagonal
-
         w = np.asarray(w, dtype=float).ravel()
         diag = w[self.a] + np.where(self.b >= 0, w[np.maximum(self.b, 0)], 0.0)
         dof, sign = self._shared
         sup = np.where(dof >= 0, sign * w[np.maximum(dof, 0)], 0.0)
         return Tridiagonal(diag, sup)
+
+    def chain_operator(self, w: np.ndarray):
+        """C diag(w) Cᵀ of the friction QPs, its diagonal shifted by :data:`CHAIN_SHIFT`.
+
+        A chain held by walls at both ends has one more link than dofs, so C M⁻¹ Cᵀ is singular
+        there (a uniform internal impulse moves nothing); the relative shift picks the smallest
+        such impulse and leaves the velocities unchanged. Rows without mass (w = 0 on both
+        dofs: a species absent from the links) get 1.
+        """
+        op = self.tridiagonal(w)
+        d = op.diag
+        return Tridiagonal(d + np.where(d > 0, CHAIN_SHIFT * d, 1.0), op.sup)
 
 
 @dataclass(frozen=True)
@@ -357,9 +372,12 @@ class FaceLaplacian:
         i, j = np.divmod(cell, ny)
         inside = np.stack([i > 0, j > 0, np.ones(n, bool), j < ny - 1, i < grid.nx - 1], 1)
         cols = cell[:, None] + offsets[None, :]
-        # all blocks of a block row, block by block: (n, n_blocks, 5) slots per row
-        self._cols = (np.arange(n_blocks)[None, :, None] * n + cols[:, None, :])
-        self._slot_ok = np.broadcast_to(inside[:, None, :], self._cols.shape)
+        # every row of the block matrix, all blocks of its block row, block by block:
+        # (n_blocks · n, n_blocks, 5) slots, their columns (0 where outside the grid)
+        ok = np.broadcast_to(inside[:, None, :], (n, n_blocks, 5))
+        block_cols = np.arange(n_blocks)[None, :, None] * n + cols[:, None, :]
+        self._slot_ok = np.tile(ok, (n_blocks, 1, 1))
+        self._cols = np.tile(np.where(ok, block_cols, 0), (n_blocks, 1, 1))
 
     def block(self, weights, c=None) -> np.ndarray:
         """One block's values in the 5-point slots, shape (n_cells, 5).
@@ -399,13 +417,11 @@ class FaceLaplacian:
         vals = vals.reshape(nb * n, nb, 5)
         if scale is not None:
             vals = scale[:, None, None] * vals
-        cols = np.tile(self._cols, (nb, 1, 1))
-        keep = np.tile(self._slot_ok, (nb, 1, 1)) & (vals != 0.0)
-        row_of = np.broadcast_to(np.arange(nb * n)[:, None, None], keep.shape)
+        cols = self._cols
+        keep = self._slot_ok & (vals != 0.0)
         if rows is not None:
-            keep &= rows[row_of] & rows[np.where(keep, cols, 0)]
-            new = np.cumsum(rows) - 1
-            cols = new[np.where(keep, cols, 0)]
+            keep &= rows[:, None, None] & rows[cols]
+            cols = (np.cumsum(rows) - 1)[cols]
             size = int(rows.sum())
             counts = keep.reshape(nb * n, -1).sum(1)[rows]
         else:

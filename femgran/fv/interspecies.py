@@ -35,7 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from femgran.fv.lcp import Tridiagonal, solve_box_qp
+from femgran.fv.grid import CHAIN_SHIFT
+from femgran.fv.lcp import solve_box_qp
 
 __all__ = ["pair_tangents", "pair_bounds", "joint_friction", "JointResult", "MAX_SWEEPS",
            "SWEEP_TOL"]
@@ -129,23 +130,15 @@ def joint_friction(links, minv, solid, vel, own_bounds, pairs, x0=None, cache=No
     coupled = any(np.any(minv[:, sa, sb] != 0) for sa in solid for sb in solid if sa != sb)
     bound = np.concatenate(list(own_bounds))
 
-    def shift(d):
-        # chains held at both ends: 1e-10 (as solver._chain_operator); rows of absent
-        # species: 1
-        return np.where(d > 0, 1e-10 * d, 1.0)
-
-    def chain_op(w):
-        op = links.tridiagonal(w)
-        return Tridiagonal(op.diag + shift(op.diag), op.sup)
-
     if coupled:
         Ms = sp.bmat([[sp.diags(minv[:, sa, sb]) for sb in solid] for sa in solid],
                      format="csr")
         Go = sp.block_diag([C] * n, format="csr")
         A = (Go @ Ms @ Go.T).tocsr()
-        A = (A + sp.diags(shift(A.diagonal()))).tocsr()
+        d = A.diagonal()  # shifted as Links.chain_operator
+        A = (A + sp.diags(np.where(d > 0, CHAIN_SHIFT * d, 1.0))).tocsr()
     else:
-        own_ops = [chain_op(minv[:, sa, sa]) for sa in solid]
+        own_ops = [links.chain_operator(minv[:, sa, sa]) for sa in solid]
 
     def own_qp(rhs, x_start):
         if coupled:
@@ -169,7 +162,7 @@ def joint_friction(links, minv, solid, vel, own_bounds, pairs, x0=None, cache=No
     for a, b, _ in pairs:
         w = (minv[:, solid[a], solid[a]] + minv[:, solid[b], solid[b]]
              - minv[:, solid[a], solid[b]] - minv[:, solid[b], solid[a]])
-        pair_ops.append(chain_op(w))
+        pair_ops.append(links.chain_operator(w))
 
     def pair_impulses():
         imp = [np.zeros(nd) for _ in range(n)]

@@ -48,7 +48,7 @@ import scipy.sparse.linalg as spla
 
 from femgran.checkpoint import Stateful
 from femgran.fv.grid import Grid, Links
-from femgran.fv.lcp import Tridiagonal, solve_box_qp
+from femgran.fv.lcp import solve_box_qp
 from femgran.initial import effective_species, initial_fractions
 from femgran.model import mixture_errors
 from femgran.scene import Scene, SceneError
@@ -943,15 +943,9 @@ def _side_weights(c_lo, c_hi, packed_lo, packed_hi, vel, c_star, inflow: str = "
 
 
 def _chain_operator(links: Links, mass: np.ndarray):
-    """C M⁻¹ Cᵀ of the friction links (tridiagonal in chain order) and M⁻¹.
-
-    A chain held by walls at both ends has one more link than dofs, so C M⁻¹ Cᵀ is singular
-    there (a uniform internal impulse moves nothing); a relative 1e-10 shift of the diagonal
-    picks the smallest such impulse and leaves the velocities unchanged.
-    """
+    """C M⁻¹ Cᵀ of the friction links and M⁻¹ (:meth:`~femgran.fv.grid.Links.chain_operator`)."""
     minv = 1.0 / mass.ravel()
-    A = links.tridiagonal(minv)
-    return Tridiagonal(A.diag + 1e-10 * A.diag, A.sup), minv
+    return links.chain_operator(minv), minv
 
 
 def _link_pressure(p_fric: np.ndarray, links: Links) -> np.ndarray:
