@@ -63,6 +63,7 @@ from femgran.closures.packing import (
     sieving_factor,
     small_packing_limit,
 )
+from femgran.closures.xp import UFL
 from femgran.fem import solver as fem_solver
 from femgran.fem import terms
 from femgran.fem.friction import LinkFriction
@@ -91,7 +92,7 @@ from femgran.fv.solver import (
     StepInfo,
     check_energy,
 )
-from femgran.fv.species import held_out, kept, pressureless
+from femgran.fv.species import barrier_weight, held_out, kept, pressureless
 from femgran.initial import effective_species, initial_fractions
 from femgran.meshing import channel_spec, structured_counts
 from femgran.scene import Scene
@@ -145,16 +146,20 @@ def held_deficit(lim: np.ndarray, cs: np.ndarray) -> np.ndarray:
     return np.maximum(lim - cs, np.minimum(loosest, 0.0))
 
 
-def species_side_weights(c, u_dir, n, c_ref: float, packed_share):
+def species_side_weights(c, u_dir, n, c_ref: float, packed_share, packed):
     """Donor weights of a species on each facet as seen by its + and − cells (UFL).
 
     :func:`femgran.fem.terms.side_weights` with the packed receiving cell's weight 1
     replaced by the species' share Xα of it (``packed_share`` = Xα where the species counts
-    as packed, else 0; a DQ0 function).
+    as packed, else 0; ``packed`` 1 there, else 0; DQ0 functions), and a barrier's weight at a
+    still facet that of inflow (the FV's :func:`femgran.fv.species.barrier_weight`).
     """
     un = ufl.dot(u_dir("+"), n("+"))
-    return terms.donor_weights(un, c("+") / c_ref, c("-") / c_ref, packed_share("+"),
-                               packed_share("-"))
+    cp, cm = c("+") / c_ref, c("-") / c_ref
+    wp, wm = terms.donor_weights(un, cp, cm, packed_share("+"), packed_share("-"))
+    speed = abs(un)
+    return (barrier_weight(wp, cp, cm, packed_share("+"), packed("+"), speed, UFL),
+            barrier_weight(wm, cm, cp, packed_share("-"), packed("-"), speed, UFL))
 
 
 def donor_inflow(c, u, q, n, m):
@@ -272,6 +277,7 @@ class FEMMixture(FEMSolver):
         self._k_own = [fem.Function(V) for _ in range(n)]  # Dα c0 per facet
         self._k_cross = [fem.Function(V) for _ in range(n)]  # Dα c̄α per facet
         self._packed_share = [fem.Function(Q) for _ in range(n)]
+        self._packed = [fem.Function(Q) for _ in range(n)]  # 1 where packed for the species
         self._row_scale = [fem.Function(Q) for _ in range(n)]  # Δt/(|K| Xα)
         self._room = [fem.Function(Q) for _ in range(n)]  # δα/c (scaled by 1/Xα)
         self.p_species = fem.Function(self.Qn, name="p_species")
@@ -301,7 +307,7 @@ class FEMMixture(FEMSolver):
         op, rhs = 0, 0
         for a in range(n):
             wp, wm = species_side_weights(self.cs[a], self._uks[a], nrm, self.c_star,
-                                          self._packed_share[a])
+                                          self._packed_share[a], self._packed[a])
             sc = self._row_scale[a]
             rows = wp * sc("+") * T[a]("+") - wm * sc("-") * T[a]("-")
             k_own = abs(ufl.dot(self._k_own[a]("+"), nrm("+")))
@@ -622,6 +628,7 @@ class FEMMixture(FEMSolver):
         for a in range(n):
             packed = deficit[a] <= (1.0 - PACKED) * share[a]
             for f, values in ((self._packed_share[a], np.where(packed, share[a], 0.0)),
+                              (self._packed[a], packed.astype(float)),
                               (self._row_scale[a], self.dt / (vol * div[a])),
                               (self._room[a], deficit[a] / div[a])):
                 f.x.array[:nq] = values

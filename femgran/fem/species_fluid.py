@@ -55,7 +55,7 @@ from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed
 from femgran.fem.species import species_side_weights
 from femgran.fv.fluid import FREE_DONOR_ITERATIONS, INITIAL_PRESSURE_STEPS, MIXTURE_TOL
 from femgran.fv.solver import EMPTY, PACKING_TOL, SolverDiverged, StepInfo
-from femgran.fv.species import carried
+from femgran.fv.species import barrier_weight, carried
 from femgran.fv.species_fluid import FREE_LOAD_ITERATIONS
 
 __all__ = ["MixtureFluid"]
@@ -107,7 +107,8 @@ class MixtureFluid(FluidPhase):
         sc = s.scale
         rows = [sc("+") * T[0]("+") - sc("-") * T[0]("-")]
         for a in range(n):
-            wp, wm = species_side_weights(s.cs[a], s._uks[a], nrm, s.c_star, s._packed_share[a])
+            wp, wm = species_side_weights(s.cs[a], s._uks[a], nrm, s.c_star, s._packed_share[a],
+                                          s._packed[a])
             rs = s._row_scale[a]
             rows.append(wp * rs("+") * T[a + 1]("+") - wm * rs("-") * T[a + 1]("-"))
         op = sum(rows[i] * sum(k(self.coef[i][j]) * jumps[j] for j in range(nb))
@@ -499,17 +500,24 @@ class MixtureFluid(FluidPhase):
 
         ``f_joint``'s: Δt/|K| for the mixture, ωα Δt/(|K| Xα) for species α (its donor weights
         with the packed share, :func:`femgran.fem.species.species_side_weights`), with the FV's
-        low-cell donor where the species' u_k is zero (:meth:`FluidPhase._joint_rows`).
+        low-cell donor where the species' u_k is zero (:meth:`FluidPhase._joint_rows`) and a
+        barrier's weight at a still facet that of inflow (the dofs are fluxes u·n |e|).
         """
         s, joint = self.s, self.joint
         sc_p, sc_m = joint.cell_values(s.scale.x.array)
+        length = joint.facet_values(s.length)
         plus, minus = [sc_p], [sc_m]
         for a in range(s.n_species):
             c_p, c_m = joint.cell_values(s.cs[a].x.array)
             share_p, share_m = joint.cell_values(s._packed_share[a].x.array)
             rs_p, rs_m = joint.cell_values(s._row_scale[a].x.array)
-            wp, wm = terms.donor_weights(self._joint_direction(s._uks[a]), c_p / s.c_star,
-                                         c_m / s.c_star, share_p, share_m, NP)
+            packed_p, packed_m = joint.cell_values(s._packed[a].x.array)
+            cp, cm = c_p / s.c_star, c_m / s.c_star
+            wp, wm = terms.donor_weights(self._joint_direction(s._uks[a]), cp, cm, share_p,
+                                         share_m, NP)
+            speed = np.abs(joint.facet_values(s._uks[a].x.array)) / length
+            wp = barrier_weight(wp, cp, cm, share_p, packed_p, speed)
+            wm = barrier_weight(wm, cm, cp, share_m, packed_m, speed)
             plus.append(wp * rs_p)
             minus.append(wm * rs_m)
         return np.array(plus), np.array(minus)

@@ -55,6 +55,7 @@ from femgran.closures.packing import (
     sieving_factor,
     small_packing_limit,
 )
+from femgran.closures.xp import NP, XP
 from femgran.fv.grid import Grid
 from femgran.fv.interspecies import joint_friction, pair_bounds, pair_tangents
 from femgran.fv.lcp import physical_kkt, solve_box_qp
@@ -79,7 +80,10 @@ from femgran.fv.solver import (
 from femgran.initial import effective_species, initial_fractions
 from femgran.scene import Scene
 
-__all__ = ["FVMixture", "carried", "held_out", "kept", "pressureless", "species_limits"]
+__all__ = [
+    "FVMixture", "STILL", "barrier_weight", "carried", "held_out", "kept", "pressureless",
+    "species_limits",
+]
 
 #: A species' content at a face below this (relative to c) counts as absent there.
 ABSENT = 1.0e-12
@@ -101,6 +105,12 @@ TRACE_SHARE = 1.0e-2
 #: their inflow, FEM and FV differed by 22 % in these traces and the FEM–FV agreement tests
 #: failed. 0.1 is a chosen value (not scanned).
 DENSE = 0.1
+#: A species' face velocity at or below this (m/s) is at rest up to round-off: a barrier beside
+#: it weighs it as inflow whatever its sign (:func:`barrier_weight`). 1e-7 m/s, the LCP's own
+#: residual velocities, converged about as well on A1.6 (4 of 200 steps unconverged against 6)
+#: but made the serial and 2-rank FEM differ (front 1.5e-9 m at 60 steps, A1.4 in k–ε air,
+#: tests/fem/test_fem_species_fluid.py): those residuals differ between the two LU orderings.
+STILL = 1.0e-12
 
 
 def carried(c_face, total_face, c_ref: float):
@@ -774,10 +784,47 @@ def _species_weights(c_lo, c_hi, packed_lo, packed_hi, x_lo, x_hi, vel, c_ref):
     """Donor weights of a species at each face as seen by its low- and high-index cells.
 
     As the monodisperse weights (:func:`femgran.fv.solver._side_weights`), with the packed
-    receiving cell's weight 1 replaced by the species' share of it.
+    receiving cell's weight 1 replaced by the species' share of it, and a barrier's weight at a
+    still face that of inflow (:func:`barrier_weight`).
     """
     forward = vel >= 0.0
     c_up = np.where(forward, c_lo, c_hi) / c_ref
     w_lo = np.where(forward, c_up, np.maximum(c_up, packed_lo * x_lo))
     w_hi = np.where(forward, np.maximum(c_up, packed_hi * x_hi), c_up)
-    return w_lo, w_hi
+    speed = np.abs(vel)
+    return (barrier_weight(w_lo, c_lo / c_ref, c_hi / c_ref, packed_lo * x_lo, packed_lo, speed),
+            barrier_weight(w_hi, c_hi / c_ref, c_lo / c_ref, packed_hi * x_hi, packed_hi, speed))
+
+
+def barrier_weight(w, c_self, c_other, share, packed, speed, xp: XP = NP):
+    """A cell's donor weight in a species' packing row, inflow where it is a barrier at rest.
+
+    A barrier is a cell packed for the species that holds none of it (at most EMPTY c*, and
+    less than PACKED times the weight it gives the species' inflow, max(c_other, share)): a
+    packed cell of other species, as kinetic sieving holds large grains out of packed fines.
+    Unlike the monodisperse weights, whose two orientations differ by at most 1 − PACKED in a
+    packed cell, a barrier's row sees an inflowing face with that weight and an outflowing one
+    with its content, zero. An active barrier leaves its face at rest up to round-off (1e-16
+    m/s, either sign); with the donor from that sign the next iteration's barrier row lost the
+    face, its pressure fell to 0 and the large grains came through at 0.2–0.7 m/s, a cycle over
+    the fines' top rows (A1.6 in k–ε air, a = 3, 2 cm, Δt = 2.5 ms, to 0.5 s: 48 of 200 steps
+    unconverged at 50 iterations, velocity changes of 0.19–0.70 m/s from 0.32 s on, 306 s). At
+    a still face (``speed`` <= :data:`STILL`) a barrier therefore weighs the face as inflow: 6
+    of 200 unconverged, the largest change 1.7 cm/s, 174 s; dry A1.6 to 0.5 s 4 of 200 against
+    7. The pressure it holds is the same either way while the face is at rest (its term in
+    every row is ω u = 0); split species are never barriers (their packed cells hold their
+    share), so they keep the monodisperse weights.
+
+    Args:
+        w: the weight from the face's sign (:func:`_species_weights`).
+        c_self: the species' fraction in this cell (× 1/c*).
+        c_other: the species' fraction in the cell across the face (× 1/c*).
+        share: the weight of inflow into this cell when packed (packed × arrival share).
+        packed: 1 where the cell counts as packed for the species, else 0.
+        speed: |u| of the species at the face (m/s).
+        xp: :data:`~femgran.closures.xp.NP` or :data:`~femgran.closures.xp.UFL`.
+    """
+    inflow = xp.maximum(c_other, share)
+    barrier = xp.and_(xp.and_(xp.le(speed, STILL), xp.gt(packed, 0.5)),
+                      xp.and_(xp.le(c_self, EMPTY), xp.lt(c_self, PACKED * inflow)))
+    return xp.where(barrier, inflow, w)

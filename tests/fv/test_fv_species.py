@@ -13,7 +13,7 @@ from _traces import trace_in_packed_fines
 from femgran import scenes
 from femgran.diagnostics import segregation_index, species_centres, top_layer_thickness
 from femgran.fv.solver import FVSolver
-from femgran.fv.species import FVMixture, held_out, species_limits
+from femgran.fv.species import STILL, FVMixture, _species_weights, held_out, species_limits
 from femgran.run import run
 from femgran.scene import SceneError
 
@@ -285,3 +285,26 @@ def test_held_out_faces_are_traces_and_absent_species_of_a_dense_mixture():
     got = held_out(faces, faces.sum(0), c_star)
     assert got[1].tolist() == [True, True, False, False, False]
     assert got[0].tolist() == [False, False, False, False, False]
+
+
+def test_a_barrier_weighs_a_still_face_as_inflow_whatever_its_sign():
+    c_star = 0.6
+    # one face: large grains below (c = 5e-3) and a packed cell of fines above that holds none
+    # (packed for the large species, arrival share 0: the barrier of kinetic sieving)
+    c_lo, c_hi = np.full(4, 5e-3), np.zeros(4)
+    packed_lo, packed_hi = np.zeros(4), np.ones(4)
+    x_lo, x_hi = np.full(4, 0.01), np.zeros(4)
+    vel = np.array([-1e-16, 1e-16, -0.5 * STILL, -1e-3])  # at rest (either sign), moving down
+    w_lo, w_hi = _species_weights(c_lo, c_hi, packed_lo, packed_hi, x_lo, x_hi, vel, c_star)
+    inflow = 5e-3 / c_star  # the weight an upward face has in the barrier's row
+    assert w_hi[:3].tolist() == [inflow] * 3
+    assert w_hi[3] == 0.0  # a face that moves away keeps the donor's weight (none)
+    # split species are never barriers: a packed cell holding its share keeps the sign's weights
+    x = 0.25
+    c_lo, c_hi = np.full(2, x * 0.5), np.full(2, x * 0.595)  # the high cell packed (>= 0.99 c*)
+    packed_lo, packed_hi = np.zeros(2), np.ones(2)
+    vel = np.array([-1e-16, 1e-16])
+    w_lo, w_hi = _species_weights(c_lo, c_hi, packed_lo, packed_hi, np.full(2, x),
+                                  np.full(2, x), vel, c_star)
+    # backward: its content (as inflow it would be its share x); forward: its share
+    assert w_hi.tolist() == [x * 0.595 / c_star, x]

@@ -194,3 +194,19 @@ def test_a_trace_of_large_grains_in_packed_fines_carries_no_momentum():
     assert sol.max_speed() < 1.0  # measured 0.20 m/s
     for m, m0 in zip(sol.masses()[1:], sol.masses0[1:]):
         assert abs(m / m0 - 1) < 1e-12
+
+
+@pytest.mark.slow
+def test_sieving_barrier_in_k_epsilon_air_does_not_cycle():
+    # A1.6 (72 % fines, a = 3) in k–ε air at 2 cm: kinetic sieving holds the large grains out of
+    # the packed fines above them with the large species' pressure in cells holding none of it.
+    # Before still barrier faces counted as inflow (femgran.fv.species.barrier_weight) the
+    # steps from 0.32 s were a limit cycle: 50 iterations ending with velocity changes of
+    # 0.19–0.70 m/s (7 of the first 140 steps unconverged). Measured since: 3 unconverged
+    # (steps 98, 102 and 140; 1.4, 1.7 and 17 mm/s).
+    s = scenes.get("A1.6", ["numerics.fv.dx=0.02"])
+    sol = FVSolver(s)
+    infos = [sol.step() for _ in range(140)]
+    worst = max(info.velocity_change for info in infos)
+    assert worst < 0.05, worst  # no cycle: the cycles' smallest change was 0.19 m/s
+    assert sum(not info.converged for info in infos) <= 3
