@@ -155,11 +155,20 @@ def species_side_weights(c, u_dir, n, c_ref: float, packed_share, packed):
     still facet that of inflow (the FV's :func:`femgran.fv.species.barrier_weight`).
     """
     un = ufl.dot(u_dir("+"), n("+"))
-    cp, cm = c("+") / c_ref, c("-") / c_ref
-    wp, wm = terms.donor_weights(un, cp, cm, packed_share("+"), packed_share("-"))
-    speed = abs(un)
-    return (barrier_weight(wp, cp, cm, packed_share("+"), packed("+"), speed, UFL),
-            barrier_weight(wm, cm, cp, packed_share("-"), packed("-"), speed, UFL))
+    return species_donor_weights(un, abs(un), c("+") / c_ref, c("-") / c_ref,
+                                 packed_share("+"), packed_share("-"), packed("+"), packed("-"))
+
+
+def species_donor_weights(un, speed, cp, cm, share_plus, share_minus, packed_plus, packed_minus,
+                          xp=UFL):
+    """:func:`species_side_weights` for UFL expressions or facet arrays (``xp``).
+
+    :func:`femgran.fem.terms.donor_weights` from the sign of ``un``, then each side's
+    :func:`femgran.fv.species.barrier_weight` with the facet's ``speed`` |u·n| (m/s).
+    """
+    wp, wm = terms.donor_weights(un, cp, cm, share_plus, share_minus, xp)
+    return (barrier_weight(wp, cp, cm, share_plus, packed_plus, speed, xp),
+            barrier_weight(wm, cm, cp, share_minus, packed_minus, speed, xp))
 
 
 def donor_inflow(c, u, q, n, m):

@@ -47,15 +47,14 @@ from petsc4py import PETSc
 
 from femgran.closures.drag import drag_function, drag_work, slip_speed
 from femgran.closures.xp import NP
-from femgran.fem import terms
 from femgran.fem.fluid import FluidPhase
 from femgran.fem.joint import FacetJoint
 from femgran.fem.lcp import PIVOTING, BoundedVI
 from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed
-from femgran.fem.species import species_side_weights
+from femgran.fem.species import species_donor_weights, species_side_weights
 from femgran.fv.fluid import FREE_DONOR_ITERATIONS, INITIAL_PRESSURE_STEPS, MIXTURE_TOL
 from femgran.fv.solver import EMPTY, PACKING_TOL, SolverDiverged, StepInfo
-from femgran.fv.species import barrier_weight, carried
+from femgran.fv.species import carried
 from femgran.fv.species_fluid import FREE_LOAD_ITERATIONS
 
 __all__ = ["MixtureFluid"]
@@ -512,12 +511,10 @@ class MixtureFluid(FluidPhase):
             share_p, share_m = joint.cell_values(s._packed_share[a].x.array)
             rs_p, rs_m = joint.cell_values(s._row_scale[a].x.array)
             packed_p, packed_m = joint.cell_values(s._packed[a].x.array)
-            cp, cm = c_p / s.c_star, c_m / s.c_star
-            wp, wm = terms.donor_weights(self._joint_direction(s._uks[a]), cp, cm, share_p,
-                                         share_m, NP)
             speed = np.abs(joint.facet_values(s._uks[a].x.array)) / length
-            wp = barrier_weight(wp, cp, cm, share_p, packed_p, speed)
-            wm = barrier_weight(wm, cm, cp, share_m, packed_m, speed)
+            wp, wm = species_donor_weights(self._joint_direction(s._uks[a]), speed,
+                                           c_p / s.c_star, c_m / s.c_star, share_p, share_m,
+                                           packed_p, packed_m, NP)
             plus.append(wp * rs_p)
             minus.append(wm * rs_m)
         return np.array(plus), np.array(minus)

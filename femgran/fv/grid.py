@@ -15,7 +15,7 @@ import scipy.sparse as sp
 
 from femgran.fv.lcp import Tridiagonal
 
-__all__ = ["FaceLaplacian", "Grid", "Links"]
+__all__ = ["FaceLaplacian", "Grid", "Links", "chain_shift"]
 
 #: Relative diagonal shift of the friction chains' C M⁻¹ Cᵀ (:meth:`Links.chain_operator`).
 CHAIN_SHIFT = 1.0e-10
@@ -79,8 +79,12 @@ class Links:
         dofs: a species absent from the links) get 1.
         """
         op = self.tridiagonal(w)
-        d = op.diag
-        return Tridiagonal(d + np.where(d > 0, CHAIN_SHIFT * d, 1.0), op.sup)
+        return Tridiagonal(op.diag + chain_shift(op.diag), op.sup)
+
+
+def chain_shift(diag: np.ndarray) -> np.ndarray:
+    """The diagonal shift of a friction chain operator (:meth:`Links.chain_operator`)."""
+    return np.where(diag > 0, CHAIN_SHIFT * diag, 1.0)
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from femgran.fv.grid import CHAIN_SHIFT
+from femgran.fv.grid import chain_shift
 from femgran.fv.lcp import solve_box_qp
 
 __all__ = ["pair_tangents", "pair_bounds", "joint_friction", "JointResult", "MAX_SWEEPS",
@@ -135,8 +135,7 @@ def joint_friction(links, minv, solid, vel, own_bounds, pairs, x0=None, cache=No
                      format="csr")
         Go = sp.block_diag([C] * n, format="csr")
         A = (Go @ Ms @ Go.T).tocsr()
-        d = A.diagonal()  # shifted as Links.chain_operator
-        A = (A + sp.diags(np.where(d > 0, CHAIN_SHIFT * d, 1.0))).tocsr()
+        A = (A + sp.diags(chain_shift(A.diagonal()))).tocsr()  # as Links.chain_operator
     else:
         own_ops = [links.chain_operator(minv[:, sa, sa]) for sa in solid]
 

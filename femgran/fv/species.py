@@ -107,9 +107,10 @@ TRACE_SHARE = 1.0e-2
 DENSE = 0.1
 #: A species' face velocity at or below this (m/s) is at rest up to round-off: a barrier beside
 #: it weighs it as inflow whatever its sign (:func:`barrier_weight`). 1e-7 m/s, the LCP's own
-#: residual velocities, converged about as well on A1.6 (4 of 200 steps unconverged against 6)
-#: but made the serial and 2-rank FEM differ (front 1.5e-9 m at 60 steps, A1.4 in k–ε air,
-#: tests/fem/test_fem_species_fluid.py): those residuals differ between the two LU orderings.
+#: residual velocities, converged about as well on A1.6 (4 of 200 steps unconverged, measured
+#: before the EMPTY condition of a barrier was added, against 6) but made the serial and 2-rank
+#: FEM differ (front 1.5e-9 m at 60 steps, A1.4 in k–ε air, tests/fem/test_fem_species_fluid.py):
+#: those residuals differ between the two LU orderings.
 STILL = 1.0e-12
 
 
