@@ -809,12 +809,12 @@ def barrier_weight(w, c_self, c_other, share, packed, speed, xp: XP = NP):
     m/s, either sign); with the donor from that sign the next iteration's barrier row lost the
     face, its pressure fell to 0 and the large grains came through at 0.2–0.7 m/s, a cycle over
     the fines' top rows (A1.6 in k–ε air, a = 3, 2 cm, Δt = 2.5 ms, to 0.5 s: 48 of 200 steps
-    unconverged at 50 iterations, velocity changes of 0.19–0.70 m/s from 0.32 s on, 306 s). At
+    unconverged at 50 iterations, velocity changes of 0.19–0.70 m/s from 0.32 s on, 351 s). At
     a still face (``speed`` <= :data:`STILL`) a barrier therefore weighs the face as inflow: 6
-    of 200 unconverged, the largest change 1.7 cm/s, 174 s; dry A1.6 to 0.5 s 4 of 200 against
-    7. The pressure it holds is the same either way while the face is at rest (its term in
-    every row is ω u = 0); split species are never barriers (their packed cells hold their
-    share), so they keep the monodisperse weights.
+    of 200 unconverged, the largest change 1.7 cm/s, 177 s; dry A1.6 to 0.5 s 4 of 200 against
+    7 (the README's commands). The pressure it holds is the same either way while the face is
+    at rest (its term in every row is ω u = 0); split species are never barriers (their packed
+    cells hold their share), so they keep the monodisperse weights.
 
     Args:
         w: the weight from the face's sign (:func:`_species_weights`).
