@@ -63,8 +63,9 @@ FEM_TRANSPORT = ("donor", "dg1-limited", "supg")
 FEM_FRICTION = ("projection", "regularised")
 FV_FRICTION = ("projection", "regularised")
 FRICTION_PRESSURES = ("overburden", "packing")
-#: How a packed cell counts the inflow from an emptier donor (FV, :mod:`femgran.fv.solver`).
-FV_INFLOW = ("packed", "donor")
+#: How a packed cell counts the inflow from an emptier donor (:mod:`femgran.fv.solver`, and its
+#: mirror in :mod:`femgran.fem.solver`).
+INFLOW_RULES = ("packed", "donor")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -193,7 +194,7 @@ class NumericsFV:
         "overburden", choices=FRICTION_PRESSURES, doc="pressure that loads Coulomb friction"
     )
     inflow: str = rule(
-        "packed", choices=FV_INFLOW,
+        "packed", choices=INFLOW_RULES,
         doc="packed cell's inflow weight: 1 (packed) or the donor's c/c* with held empty faces"
     )
 
@@ -214,6 +215,10 @@ class NumericsFEM:
     viscosity_cap: float = rule(1.0e5, gt=0, unit="Pa s", doc="η_max")
     max_halvings: int = rule(
         6, ge=0, le=12, doc="halvings of a step whose transport Courant number exceeds 1"
+    )
+    inflow: str = rule(
+        "packed", choices=INFLOW_RULES,
+        doc="packed cell's inflow weight: 1 (packed) or the donor's c/c* with held empty facets"
     )
     petsc_options: dict[str, Any] = rule(factory=dict, doc="PETSc options per sub-step prefix")
 

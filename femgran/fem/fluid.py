@@ -333,7 +333,7 @@ class FluidPhase(Stateful):
         # arrays, femgran.fem.joint; the forms are the definition and the test)
         self.coef = [fem.Function(V) for _ in range(4)]
         self.w_mix = fem.Function(V)  # (1 − c̄) Û0 + ĉ Û per facet
-        wp, wm = terms.side_weights(s.c, s.u_k, n, s.c_star, PACKED)
+        wp, wm = terms.side_weights(s.c, s.u_k, n, s.c_star, PACKED, s._inflow_empty)
         sc = s.scale
         rows_mix = sc("+") * T[0]("+") - sc("-") * T[0]("-")
         rows_pack = wp * sc("+") * T[1]("+") - wm * sc("-") * T[1]("-")
@@ -673,6 +673,7 @@ class FluidPhase(Stateful):
         self.p0.x.array[:nq] = p0k
         self.p0.x.scatter_forward()
         s._c_sides = s._facet_fractions()
+        s._hold_unfed()  # the donor inflow rule's facets that carry nothing (after the residual)
         tim["transport"] = time.perf_counter() - t3
         s.t += dt
         s.n += 1
@@ -817,7 +818,7 @@ class FluidPhase(Stateful):
         cp, cm = c_p / s.c_star, c_m / s.c_star
         wp, wm = terms.donor_weights(self._joint_direction(s.u_k), cp, cm,
                                      np.where(cp >= PACKED, 1.0, 0.0),
-                                     np.where(cm >= PACKED, 1.0, 0.0), NP)
+                                     np.where(cm >= PACKED, 1.0, 0.0), NP, s._inflow_empty)
         return np.array([sc_p, wp * sc_p]), np.array([sc_m, wm * sc_m])
 
     def _joint_direction(self, u_dir) -> np.ndarray:

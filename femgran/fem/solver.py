@@ -33,7 +33,10 @@ One time step mirrors :mod:`femgran.fv.solver` (thesis §3.2, steps (i)–(xi)):
 (viii) **donor-cell transport** of c with the corrected fluxes, explicit and conservative
       (DG0 upwind flux form), after velocities of facets with (almost) no material on either
       side (mean c of the two cells below 10⁻⁴ c*) are reset to zero — massless velocities
-      grow without bound otherwise.
+      grow without bound otherwise. With ``numerics.fem.inflow = "donor"`` (the FV's
+      ``numerics.fv.inflow``) a packed cell weighs a fed donor's inflow at c_up/c* in (vi),
+      and after the transport a facet whose donor is empty while its cells are not is held
+      to its receiving cell's flux through the opposite facet (:meth:`FEMSolver._hold_unfed`).
 
 Between (iii) and (vi), **Coulomb shear** in the thesis's component form (2.20) as bounded
 impulses between neighbouring velocity dofs and to the walls (:mod:`femgran.fem.friction`),
@@ -343,6 +346,12 @@ def _mesh_errors(scene: Scene) -> list[str]:
         )
     if g.rotation != 0:
         errors.append(f"geometry.rotation: {what} runs unrotated only; use geometry.rotation=0")
+    if scene.numerics.fem.inflow != "packed":
+        errors.append(
+            f"numerics.fem.inflow: the donor rule holds a facet to its cell's opposite facet,"
+            f" which triangles do not have, so it does not run in {what}; use --set"
+            " numerics.fem.inflow=packed, or geometry.mesh=quad"
+        )
     return errors
 
 
@@ -353,6 +362,11 @@ def _species_errors(scene: Scene, species) -> list[str]:
         errors.append(
             "physics.collisions: the collisional stress is monodisperse in the fem backend (as"
             " in the fv); use --set physics.collisions=false with several species"
+        )
+    if scene.numerics.fem.inflow != "packed":
+        errors.append(
+            "numerics.fem.inflow: several species have the packed inflow weight only (as in the"
+            " fv); use --set numerics.fem.inflow=packed"
         )
     if viscous_rheology(scene):
         errors.append(
@@ -558,7 +572,7 @@ class FEMSolver(Stateful):
             self.f_momentum = fem.form(
                 terms.momentum_transport(uu, v, self.g_centre, self.g_vertex, self.x_centre, n, m)
             )
-        weights = terms.side_weights(c, self.u_k, n, self.c_star, PACKED)
+        weights = terms.side_weights(c, self.u_k, n, self.c_star, PACKED, self._inflow_empty)
         room = (self.c_star - c) / (self.c_star * self._dt_c)
         self.f_packing = fem.form(terms.packing_operator(pp, q, self.D, weights, self.scale, n, m))
         self.f_packing_rhs = fem.form(
@@ -584,6 +598,7 @@ class FEMSolver(Stateful):
         self.inner[wall_dofs] = 0.0
         self.length = 1.0 / self._assemble(self.f_inv_length)  # |e| (m)
         self._sides_cells = tuple(self._facet_cells(f) for f in (self.f_cell_from, self.f_cell_to))
+        self._opposite = self._opposite_facets() if self._inflow_empty is not None else None
         if self.simplex:
             self.mass_geometric = self._two_point_mass()  # d_e/|e|
         else:
@@ -610,6 +625,71 @@ class FEMSolver(Stateful):
         k = int(np.argmin(key))
         best = self.comm.allreduce((float(key[k]), self.comm.rank), op=MPI.MINLOC)
         self._corner = (best[1], k)
+
+    @property
+    def _inflow_empty(self) -> float | None:
+        """EMPTY (relative to c*) with the donor inflow rule, ``numerics.fem.inflow``; else None."""
+        return EMPTY if self.scene.numerics.fem.inflow == "donor" else None
+
+    def _opposite_facets(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """For each owned facet and each of its two cells (from, to): the cell's opposite facet.
+
+        The held facets of the donor inflow rule (:meth:`_hold_unfed`) need a cell's own motion
+        across a facet: the flux through the facet on its other side. RTCF1 has one dof per
+        facet in the order of the reference quadrilateral's facets (0: y = 0, 1: x = 0,
+        2: x = 1, 3: y = 1), so the opposite of local facet i is 3 − i; checked here on the
+        facet midpoints. Returns, per side, the opposite facets' local dofs and the sign that
+        turns their dof into the cell's outflow.
+        """
+        msh, V, Q = self.mesh, self.V, self.Q
+        dofs = V.dofmap.list  # (cells, 4)
+        cell_of_q = np.empty(Q.dofmap.list.shape[0], dtype=np.int64)
+        cell_of_q[Q.dofmap.list[:, 0]] = np.arange(Q.dofmap.list.shape[0])
+        # the global number of the cell each facet's positive direction leaves (ghosts too)
+        frm = np.rint(self._assemble(self.f_cell_from) * self.length).astype(np.int64)
+        number = Q.dofmap.index_map.local_to_global(
+            np.arange(Q.dofmap.list.shape[0], dtype=np.int32))
+        msh.topology.create_connectivity(2, 1)
+        c2f = msh.topology.connectivity(2, 1).array.reshape(-1, 4)
+        mid = dolfinx.mesh.compute_midpoints(msh, 2, np.arange(c2f.shape[0], dtype=np.int32))
+        fmid = dolfinx.mesh.compute_midpoints(msh, 1, c2f.ravel().astype(np.int32))
+        fmid = fmid.reshape(-1, 4, 3)
+        if not np.allclose(fmid[:, 0] + fmid[:, 3], 2 * mid) or not np.allclose(
+            fmid[:, 1] + fmid[:, 2], 2 * mid):
+            raise RuntimeError("fem mesh: the facets 3 − i are not opposite to the facets i")
+        nv = self._nv
+        out = []
+        for cells in self._sides_cells:
+            rows = dofs[cell_of_q[cells]]
+            pos = np.argmax(rows == np.arange(nv)[:, None], axis=1)
+            opp = rows[np.arange(nv), 3 - pos]
+            out.append((opp, np.where(frm[opp] == number[cells], 1.0, -1.0)))
+        return tuple(out)
+
+    def _hold_unfed(self) -> None:
+        """The facets that carry no material held to their cell's motion (the FV's ``_hold_unfed``).
+
+        With the donor inflow rule only: a facet whose donor (for its flux's sign, in the
+        fractions after the transport) holds at most EMPTY c* while its two cells hold more
+        carries nothing; its speed is limited to the receiving cell's outflow speed through its
+        opposite facet when that goes the same way, else to zero. No speed is raised.
+        """
+        if self._opposite is None:
+            return
+        nv, empty = self._nv, EMPTY * self.c_star
+        U = self.u.x.array
+        u, length = U[:nv], self.length[:nv]
+        c_from, c_to = (a[:nv] for a in self._c_sides)
+        donor = np.where(u >= 0.0, c_from, c_to)
+        unfed = (donor <= empty) & (0.5 * (c_from + c_to) > empty) & (u != 0.0)
+        unfed &= self.inner[:nv] > 0
+        (opp_from, out_from), (opp_to, out_to) = self._opposite
+        into_to = u > 0.0  # the receiving cell: "to" for a positive flux
+        opp = np.where(into_to, opp_to, opp_from)
+        beyond = np.where(into_to, out_to, out_from) * U[opp] / self.length[opp]
+        held = np.minimum(np.maximum(beyond, 0.0), np.abs(u) / length)
+        U[:nv] = np.where(unfed, np.sign(u) * held * length, u)
+        self.u.x.scatter_forward()
 
     def _two_point_mass(self) -> np.ndarray:
         """Geometric two-point facet mass d_e/|e| on triangles (local array; 1 on walls).
@@ -1214,6 +1294,7 @@ class FEMSolver(Stateful):
         outflow = self._assemble(self.f_outflow)
         self.c.x.array[:] = self.c.x.array - self.dt * outflow / self.vol.x.array
         self._c_sides = self._facet_fractions()
+        self._hold_unfed()
         t3 = time.perf_counter()
         tim["transport"] = t3 - t2
         self.t += self.dt

@@ -178,30 +178,37 @@ def momentum_transport_simplex(u, v, g, n, m: Measures):
     return cell * m.dx + facet * m.dS_full
 
 
-def donor_weights(un, cp, cm, share_plus, share_minus, xp=UFL):
+def donor_weights(un, cp, cm, share_plus, share_minus, xp=UFL, empty=None):
     """Donor weights (ω⁺, ω⁻) of facets from their flux sign and the fractions on both sides.
 
     The core of :func:`side_weights` for UFL expressions (``xp`` = :data:`UFL`) and for arrays
     of facets (``xp`` = :data:`NP`, :mod:`femgran.fem.joint`): ``un`` is the facet flux from
     side + to side − (only its sign is used), ``cp``, ``cm`` the fractions of the two cells
     relative to the packing limit, ``share_plus``, ``share_minus`` the weight a packed receiving
-    cell sees (1 or 0 for one species; a species' share Xα for several).
+    cell sees (1 or 0 for one species; a species' share Xα for several). With ``empty`` (a
+    fraction of c*: the donor inflow rule, ``numerics.fem.inflow = "donor"``) the receiving
+    cell sees its share only where the donor holds at most ``empty``; a fed donor's inflow
+    counts at c_up/c* (the FV ``_side_weights``).
     """
     plus_donor = xp.or_(xp.gt(un, 0.0), xp.and_(xp.eq(un, 0.0), xp.gt(cp, cm)))
     minus_donor = xp.or_(xp.lt(un, 0.0), xp.and_(xp.eq(un, 0.0), xp.gt(cm, cp)))
     c_up = xp.where(minus_donor, cm, cp)
+    if empty is not None:
+        fed = xp.gt(c_up, empty)
+        share_plus, share_minus = xp.where(fed, 0.0, share_plus), xp.where(fed, 0.0, share_minus)
     w_plus = xp.where(plus_donor, c_up, xp.maximum(c_up, share_plus))
     w_minus = xp.where(minus_donor, c_up, xp.maximum(c_up, share_minus))
     return w_plus, w_minus
 
 
-def side_weights(c, u_dir, n, c_star: float, packed: float):
+def side_weights(c, u_dir, n, c_star: float, packed: float, empty=None):
     """Donor weights of each facet as seen by its + and − cells (the FV ``_side_weights``).
 
     The donor cell sees its exact outflow c_up/c*; the receiving cell sees c_up/c*, or 1 when it
     is packed (c >= ``packed`` c*), because a facet falling onto a packed cell from an emptier
     one carries the upper half of that cell's weight, which its pressure must hold. Inflow is
-    then over-counted, never under-counted, so no cell can overfill.
+    then over-counted, never under-counted, so no cell can overfill. With ``empty`` (the donor
+    inflow rule, :func:`donor_weights`) the weight 1 is kept for empty donors only.
 
     The donor is given by the sign of u_dir·n; where it is zero the fuller cell is the donor,
     and with equal fractions neither (both sides see max(c_up/c*, packed)), so that the weights
@@ -214,7 +221,7 @@ def side_weights(c, u_dir, n, c_star: float, packed: float):
     cp, cm = c("+") / c_star, c("-") / c_star
     packed_p = ufl.conditional(ufl.ge(cp, packed), 1.0, 0.0)
     packed_m = ufl.conditional(ufl.ge(cm, packed), 1.0, 0.0)
-    return donor_weights(un, cp, cm, packed_p, packed_m)
+    return donor_weights(un, cp, cm, packed_p, packed_m, empty=empty)
 
 
 def packing_operator(p, q, d, weights, scale, n, m: Measures):
