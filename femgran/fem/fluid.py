@@ -495,7 +495,7 @@ class FluidPhase(Stateful):
         self.ksp = ksp
         self.J = self.joint.mat  # FacetJoint: f_joint assembled from the facet arrays
         prefix, opts = _options(s.scene, "fluid_pressure")
-        self.vi = BoundedVI(self.J, prefix, opts, tol=PACKING_TOL)
+        self.vi = BoundedVI(self.J, prefix, opts, tol=PACKING_TOL, cached=True)
         self._vi_options = (prefix, opts)
         self._vi_pivoting = None  # MUMPS, built when PETSc's LU meets a zero pivot
 
@@ -849,7 +849,7 @@ class FluidPhase(Stateful):
                 prefix, opts = self._vi_options
                 self._vi_pivoting = BoundedVI(
                     self.J, prefix + "pivoting_",
-                    {**opts, **PIVOTING}, tol=PACKING_TOL)
+                    {**opts, **PIVOTING}, tol=PACKING_TOL, cached=True)
             x[:] = guess
             self.vi.q.copy(self._vi_pivoting.q)
             res = self._vi_pivoting.solve(x, lower, upper)

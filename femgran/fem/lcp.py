@@ -40,6 +40,20 @@ stalls above ``snes_atol``: the friction's VI therefore stops on a settled
 active set (``natural_stop``, :meth:`BoundedVI._converged`), without which its solves ran to
 ``snes_max_it``.
 
+SNES VI builds the reduced system A_II of every Newton iteration anew (a submatrix, an ordering,
+a symbolic and a numeric factorization), also where the active set and A are those of the last
+iteration or solve — which they often are in the outer iterations of a step. With ``cached``
+the same reduced-space Newton (``vinewtonrsls`` with the basic line search, SNES's stopping
+tests, :meth:`BoundedVI._newton`) runs in Python and keeps its reduced system: the same active
+set with new values of A refills it in place (a numeric factorization only), the same set and A
+reuse the factorization. The packing and the joint (fluid, packing) pressure VIs use it; the
+answers are SNES's to round-off (set 1, a = 3, the thesis grid, k–ε air, 120 steps on 2 ranks:
+kinetic energy and corner pressure to 13 digits, the same iteration counts) and the pressure
+sub-step took 379 against 682 ms per step; of 912 reduced solves 314 needed a new pattern, 211 a
+numeric factorization only and 387 none (``BoundedVI.factorizations``). The friction VI stays on
+SNES: its active set changed in 3816 of 3942 of its reduced solves there, so caching gained
+nothing (201 against 184 ms per step).
+
 A failed reduced solve (a zero pivot of PETSc's LU, which does not pivot) ends the solve with
 ``DIVERGED_LINEAR_SOLVE`` for the caller's pivoting fallback, and the SNES is built anew: on
 several ranks the failure otherwise stayed with it and failed every later solve.
@@ -134,13 +148,18 @@ class BoundedVI:
         natural_stop: stop SNES where a Newton step left the active set unchanged and the
             natural residual is below ``tol`` (:meth:`_converged`); otherwise SNES stops on its
             own tests on the reduced residual alone.
+        cached: solve with :meth:`_newton`, which keeps its reduced system and factorization
+            while the active set (and A) stay (module docs), instead of SNES VI; the options'
+            ``snes_atol``, ``snes_rtol``, ``snes_max_it`` and the KSP/PC options apply alike
+            (with another ``snes_type`` or line search in the options SNES runs).
 
     Attributes:
         q: the constant part of F (set its owned values before :meth:`solve`).
     """
 
     def __init__(self, A: PETSc.Mat, prefix: str, options: dict | None = None,
-                 tol: float = 1.0e-10, parallel: dict | None = None, natural_stop: bool = False):
+                 tol: float = 1.0e-10, parallel: dict | None = None, natural_stop: bool = False,
+                 cached: bool = False):
         self.A = A
         self.tol = tol
         self.q = A.createVecLeft()
@@ -156,10 +175,22 @@ class BoundedVI:
         #: where the options leave it)
         self.zero_tol = float(merged.get("snes_vi_zero_tolerance", 1.0e-8))
         self._setup = (prefix, merged, natural_stop)
-        self.snes = self._create_snes()
+        # the cached Newton is vinewtonrsls with the basic line search: other SNES choices of a
+        # scene's options run on SNES
+        self.cached = cached and (merged.get("snes_type"), merged.get("snes_linesearch_type")) == (
+            "vinewtonrsls", "basic")
+        #: SNES's tolerances (rtol, atol, max_it), which :meth:`_newton` stops on alike
+        self.tolerances = (float(merged["snes_rtol"]), float(merged["snes_atol"]),
+                           int(merged["snes_max_it"]))
+        self.snes = None if self.cached else self._create_snes()
         self._bounds = None  # (diagonal, lower, upper) of the solve in progress
         self._fnorm0 = 0.0
         self._last_active = None
+        # the cached reduced system (``cached``): inactive mask, its IS, A_II, its KSP, A's state
+        self._reduced = None
+        self.ksp = self._create_ksp() if self.cached else None
+        #: factorizations of reduced systems (``cached``): new active sets, new values of A
+        self.factorizations = {"pattern": 0, "values": 0, "reused": 0}
 
     def _create_snes(self) -> PETSc.SNES:
         """The SNES VI on ``A`` with this VI's options, residual and stopping test."""
@@ -172,6 +203,110 @@ class BoundedVI:
         if natural_stop:
             snes.setConvergenceTest(self._converged)
         return snes
+
+    def _create_ksp(self) -> PETSc.KSP:
+        """The reduced systems' direct solve of ``cached`` (the options SNES gives its KSP)."""
+        prefix, merged, _ = self._setup
+        ksp = PETSc.KSP().create(self.A.getComm())
+        ksp.setOptionsPrefix(prefix)
+        set_options(prefix, {k: v for k, v in merged.items() if not k.startswith("snes_")},
+                    ksp.setFromOptions)
+        return ksp
+
+    def _newton(self, lower, upper) -> tuple[int, int]:
+        """Reduced-space semismooth Newton, SNES ``vinewtonrsls`` with the basic line search.
+
+        Each iteration takes the active set of the iterate (:meth:`_active`), solves the
+        reduced system A_II δ = F_I on the inactive unknowns and steps x ← clip(x − δ) onto the
+        bounds; it stops on SNES's tests on the 2-norm of the reduced residual F_I (``snes_atol``,
+        ``snes_rtol``, ``snes_max_it``). Unlike SNES, which builds a new A_II and factors it
+        anew in every iteration, the reduced system is kept (:meth:`_reduced_solve`): while the
+        active set stays, a new A costs a numeric factorization only, and an unchanged A none.
+        Returns (iterations, SNES converged reason).
+        """
+        natural_stop = self._setup[2]
+        rtol, atol, max_it = self.tolerances
+        reasons = PETSc.SNES.ConvergedReason
+        comm = self.A.getComm().tompi4py()
+        fnorm0 = 0.0
+        last = None
+        for it in range(max_it + 1):
+            self._residual(None, self.x, self.f)
+            active = self._active(lower, upper)
+            if natural_stop:  # a settled active set (:meth:`_converged`)
+                settled = comm.allreduce(it > 0 and np.array_equal(active, last), op=MPI.LAND)
+                last = active
+                if settled and self._natural_residual(*self._bounds) <= self.tol:
+                    return it, reasons.CONVERGED_FNORM_ABS
+            inactive = active == 0
+            f = self.f.getArray(readonly=True)
+            fnorm = np.sqrt(comm.allreduce(float(np.sum(f[inactive] ** 2)), op=MPI.SUM))
+            if not np.isfinite(fnorm):
+                return it, reasons.DIVERGED_FUNCTION_NANORINF
+            if it == 0:
+                fnorm0 = fnorm
+            if fnorm < atol:
+                return it, reasons.CONVERGED_FNORM_ABS
+            if it > 0 and fnorm <= rtol * fnorm0:
+                return it, reasons.CONVERGED_FNORM_RELATIVE
+            if it == max_it:
+                return it, reasons.DIVERGED_MAX_IT
+            if not self._reduced_solve(inactive):
+                return it, reasons.DIVERGED_LINEAR_SOLVE
+            self.x.setArray(np.clip(self.x.getArray(readonly=True), lower, upper))
+        return max_it, reasons.DIVERGED_MAX_IT  # not reached
+
+    def _reduced_solve(self, inactive: np.ndarray) -> bool:
+        """x_I ← x_I − A_II⁻¹ F_I with the cached reduced system; False if the solve failed.
+
+        A new active set builds a new A_II (a symbolic and numeric factorization); the same set
+        with new values of A (``A.stateGet()``) refills A_II in place (numeric only: same
+        pattern); the same set and A reuse the factorization.
+        """
+        comm = self.A.getComm().tompi4py()
+        red = self._reduced
+        same = red is not None and np.array_equal(red["inactive"], inactive)
+        same = comm.allreduce(same, op=MPI.LAND)
+        state = self.A.stateGet()
+        if not same:
+            self._drop_reduced()
+            start = self.A.getOwnershipRange()[0]
+            idx = (np.flatnonzero(inactive) + start).astype(PETSc.IntType)
+            iset = PETSc.IS().createGeneral(idx, comm=self.A.getComm())
+            sub = self.A.createSubMatrix(iset, iset)
+            self.ksp.reset()  # a KSP keeps the sizes of its first operator
+            self.ksp.setOperators(sub)
+            red = self._reduced = {"inactive": inactive.copy(), "is": iset, "sub": sub,
+                                   "state": state, "dx": sub.createVecRight()}
+            self.factorizations["pattern"] += 1
+        elif state != red["state"]:
+            self.A.createSubMatrix(red["is"], red["is"], red["sub"])
+            self.ksp.setOperators(red["sub"])
+            red["state"] = state
+            self.factorizations["values"] += 1
+        else:
+            self.factorizations["reused"] += 1
+        rhs = self.f.getSubVector(red["is"])
+        try:
+            self.ksp.solve(rhs, red["dx"])
+        finally:
+            self.f.restoreSubVector(red["is"], rhs)
+        if self.ksp.getConvergedReason() < 0:
+            # a zero pivot of PETSc's LU: a new KSP for the next solve, and none of this one
+            self._drop_reduced()
+            self.ksp.destroy()
+            self.ksp = self._create_ksp()
+            return False
+        xs = self.x.getSubVector(red["is"])
+        xs.axpy(-1.0, red["dx"])
+        self.x.restoreSubVector(red["is"], xs)
+        return True
+
+    def _drop_reduced(self) -> None:
+        if self._reduced is not None:
+            for key in ("is", "sub", "dx"):
+                self._reduced[key].destroy()
+            self._reduced = None
 
     def _residual(self, _snes, x, f):
         self.A.mult(x, f)
@@ -243,7 +378,8 @@ class BoundedVI:
         """
         self.lower.setArray(lower)
         self.upper.setArray(upper)
-        self.snes.setVariableBounds(self.lower, self.upper)
+        if self.snes is not None:
+            self.snes.setVariableBounds(self.lower, self.upper)
         self.x.setArray(np.clip(x, lower, upper))
         d = self.A.getDiagonal().getArray(readonly=True)
         self._bounds = (d, lower, upper)
@@ -251,11 +387,17 @@ class BoundedVI:
         for attempt in range(1 + RESTARTS):
             if attempt:
                 self._snap(lower, upper)
-            self.snes.solve(None, self.x)
-            reason = self.snes.getConvergedReason()
-            its += self.snes.getIterationNumber()
+            if self.cached:
+                it, reason = self._newton(lower, upper)
+                its += it
+            else:
+                self.snes.solve(None, self.x)
+                reason = self.snes.getConvergedReason()
+                its += self.snes.getIterationNumber()
             error = self._natural_residual(d, lower, upper)
             if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
+                if self.cached:  # _reduced_solve made a new KSP
+                    break
                 # on several ranks (PCREDUNDANT) a failed factorization (a zero pivot) fails
                 # every later solve of the same SNES, regular systems too (measured: set 1,
                 # a = 3, thesis grid, 2 ranks: from t = 0.89 s on every joint pressure solve fell
@@ -306,8 +448,10 @@ class BoundedVI:
 
     def destroy(self) -> None:
         """Free the PETSc objects."""
-        for obj in (self.snes, self.q, self.x, self.f, self.lower, self.upper):
-            obj.destroy()
+        self._drop_reduced()
+        for obj in (self.snes, self.ksp, self.q, self.x, self.f, self.lower, self.upper):
+            if obj is not None:
+                obj.destroy()
 
 
 def set_options(prefix: str, options: dict, apply) -> None:

@@ -767,7 +767,7 @@ class FEMSolver(Stateful):
         self.ksp = ksp
         self.L = dolfinx.fem.petsc.create_matrix(self.f_packing)
         prefix, opts = _options(self.scene, "packing")
-        self.lcp = BoundedVI(self.L, prefix, opts, tol=PACKING_TOL)
+        self.lcp = BoundedVI(self.L, prefix, opts, tol=PACKING_TOL, cached=True)
         self._bt_p = self.B.createVecRight()
 
     def _build_friction(self, facet_tags) -> None:

@@ -328,7 +328,7 @@ class FEMMixture(FEMSolver):
         self.f_joint_rhs = fem.form(rhs)
         self.L_joint = dolfinx.fem.petsc.create_matrix(self.f_joint)
         prefix, opts = _options(self.scene, "packing")
-        self.vi_joint = BoundedVI(self.L_joint, prefix, opts, tol=PACKING_TOL)
+        self.vi_joint = BoundedVI(self.L_joint, prefix, opts, tol=PACKING_TOL, cached=True)
         # per-species friction projection (thesis component form, own tan φα)
         self.frictions = []
         prefix, opts = _options(self.scene, "friction")

@@ -102,10 +102,18 @@ def test_petsc_options_are_set_per_sub_step():
     sol = FEMSolver(s)
     assert sol.ksp.getOptionsPrefix() == "femgran_predictor_"
     assert sol.ksp.getType() == "gmres"
-    assert sol.lcp.snes.getOptionsPrefix() == "femgran_packing_"
-    assert sol.lcp.snes.getType() == "vinewtonrsls"
-    assert sol.lcp.snes.getTolerances()[3] == 7
+    # the packing VI's own reduced-space Newton (femgran.fem.lcp, cached) reads SNES's options
+    assert sol.lcp.cached and sol.lcp.snes is None
+    assert sol.lcp.ksp.getOptionsPrefix() == "femgran_packing_"
+    assert sol.lcp.ksp.getPC().getType() == "lu"
+    assert sol.lcp.tolerances[2] == 7
     sol.step()  # and they work
+    # another SNES type runs on SNES itself
+    s = scenes.get("set1", SMALL + [
+        "numerics.fem.petsc_options={packing={snes_type='vinewtonssls'}}"])
+    sol = FEMSolver(s)
+    assert not sol.lcp.cached and sol.lcp.snes.getType() == "vinewtonssls"
+    assert sol.lcp.snes.getOptionsPrefix() == "femgran_packing_"
 
 
 def test_time_step_far_beyond_the_transport_limit_is_caught():

@@ -61,8 +61,64 @@ def test_bounds_below_the_zero_tolerance_are_reached():
     assert np.all(np.sign(x[trace]) == -np.sign(F[trace]))
 
 
+def laplacian(n: int) -> sp.csr_matrix:
+    """The 5-point Laplacian of an n × n grid plus a unit diagonal: an M-matrix."""
+    one = sp.diags([-np.ones(n - 1), 2 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1])
+    eye = sp.identity(n)
+    return (sp.kron(one, eye) + sp.kron(eye, one) + sp.identity(n * n)).tocsr()
+
+
+def test_the_cached_newton_is_snes_vinewtonrsls_and_keeps_its_factorization():
+    """Packing-like LCPs p >= 0 ⊥ A p + q >= 0: the reduced-space Newton with the cached
+    reduced system gives SNES's answer in as many iterations; a warm start whose active set
+    stays reuses the factorization, new values of A with the same set refactor numerically
+    only, and a new active set builds a new reduced system."""
+    A = laplacian(12)
+    n = A.shape[0]
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-1.0, 1.0, n)
+    lower, upper = np.zeros(n), np.full(n, PETSc.INFINITY)
+    mats = [PETSc.Mat().createAIJ((n, n), csr=(A.indptr, A.indices, A.data),
+                                  comm=MPI.COMM_SELF) for _ in range(2)]
+    vis = [BoundedVI(m, f"test_cached_{k}_", {}, tol=1e-12, cached=bool(k))
+           for k, m in enumerate(mats)]
+    xs = [np.zeros(n), np.zeros(n)]
+
+    def both(q, scale=1.0):
+        out = []
+        for m, vi, x in zip(mats, vis, xs):
+            m.zeroEntries()
+            m.setValuesCSR(A.indptr, A.indices, scale * A.data)
+            m.assemble()
+            vi.q.setArray(q)
+            out.append(vi.solve(x, lower, upper))
+        np.testing.assert_allclose(xs[1], xs[0], rtol=0, atol=1e-13 * np.abs(xs[0]).max())
+        assert out[0].converged and out[1].converged
+        assert out[1].iterations == out[0].iterations
+        return dict(vis[1].factorizations)
+
+    counts = both(q)
+    assert counts["pattern"] >= 2 and (xs[1] == 0).any() and (xs[1] > 0).any()
+    # A refilled with the same values (its state rises: a numeric refactorization) and a warm
+    # start with a slightly other q: the active set stays
+    after = both(q * (1 + 1e-9))
+    assert after["pattern"] == counts["pattern"] and after["values"] > counts["values"]
+    # new values, same active set: numeric refactorization only
+    again = both(2 * q, scale=2.0)
+    assert again["pattern"] == counts["pattern"] and again["values"] > after["values"]
+    # an unchanged A and a warm start: the factorization is reused
+    for m, vi, x in zip(mats, vis, xs):
+        vi.q.setArray(2 * q * (1 + 1e-9))
+        vi.solve(x, lower, upper)
+    assert vis[1].factorizations["reused"] > again["reused"]
+    np.testing.assert_allclose(xs[1], xs[0], rtol=0, atol=1e-13 * np.abs(xs[0]).max())
+    for obj in vis + mats:
+        obj.destroy()
+
+
 PIVOT_SCRIPT = '''
 import json
+import sys
 import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -87,7 +143,7 @@ def fill(zero_pivot):
     A.assemble()
 
 
-vi = BoundedVI(A, "pivot_", {}, tol=1e-10)
+vi = BoundedVI(A, "pivot_", {}, tol=1e-10, cached=sys.argv[1] == "cached")
 m = end - start
 free = np.full(m, -PETSc.INFINITY), np.full(m, PETSc.INFINITY)
 reasons = []
@@ -103,13 +159,15 @@ if MPI.COMM_WORLD.rank == 0:
 '''
 
 
+@pytest.mark.parametrize("newton", ["snes", "cached"])
 @pytest.mark.parametrize("ranks", [1, 2])
-def test_a_failed_factorization_does_not_fail_the_next_solves(tmp_path, ranks):
+def test_a_failed_factorization_does_not_fail_the_next_solves(tmp_path, ranks, newton):
     """A zero pivot fails that solve (for the caller's pivoting fallback) and no later one: on 2
     ranks PCREDUNDANT kept the failure and every later solve of the same SNES failed, regular
     systems too (before the SNES was rebuilt after a failure; thesis set 1 on 2 ranks fell back
     to MUMPS in every joint pressure solve from t = 0.89 s)."""
-    first, failed, after = run_on_ranks(tmp_path, PIVOT_SCRIPT, "pivot.py", ranks)
+    first, failed, after = run_on_ranks(tmp_path, PIVOT_SCRIPT, "pivot.py", ranks,
+                                        args=(newton,))
     assert first[1] and after[1]
     assert failed[0] == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE and not failed[1]
     np.testing.assert_allclose(after[2], -0.5, rtol=1e-14)  # 2 x + 1 = 0
