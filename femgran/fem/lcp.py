@@ -225,36 +225,21 @@ class BoundedVI:
         Returns (iterations, SNES converged reason).
         """
         natural_stop = self._setup[2]
-        rtol, atol, max_it = self.tolerances
-        reasons = PETSc.SNES.ConvergedReason
         comm = self.A.getComm().tompi4py()
-        fnorm0 = 0.0
-        last = None
-        for it in range(max_it + 1):
+        it = 0
+        while True:
             self._residual(None, self.x, self.f)
             active = self._active(lower, upper)
-            if natural_stop:  # a settled active set (:meth:`_converged`)
-                settled = comm.allreduce(it > 0 and np.array_equal(active, last), op=MPI.LAND)
-                last = active
-                if settled and self._natural_residual(*self._bounds) <= self.tol:
-                    return it, reasons.CONVERGED_FNORM_ABS
             inactive = active == 0
             f = self.f.getArray(readonly=True)
             fnorm = np.sqrt(comm.allreduce(float(np.sum(f[inactive] ** 2)), op=MPI.SUM))
-            if not np.isfinite(fnorm):
-                return it, reasons.DIVERGED_FUNCTION_NANORINF
-            if it == 0:
-                fnorm0 = fnorm
-            if fnorm < atol:
-                return it, reasons.CONVERGED_FNORM_ABS
-            if it > 0 and fnorm <= rtol * fnorm0:
-                return it, reasons.CONVERGED_FNORM_RELATIVE
-            if it == max_it:
-                return it, reasons.DIVERGED_MAX_IT
+            reason = self._verdict(it, fnorm, active, natural_stop)
+            if reason != PETSc.SNES.ConvergedReason.ITERATING:
+                return it, reason
             if not self._reduced_solve(inactive):
-                return it, reasons.DIVERGED_LINEAR_SOLVE
+                return it, PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE
             self.x.setArray(np.clip(self.x.getArray(readonly=True), lower, upper))
-        return max_it, reasons.DIVERGED_MAX_IT  # not reached
+            it += 1
 
     def _reduced_solve(self, inactive: np.ndarray) -> bool:
         """x_I ← x_I − A_II⁻¹ F_I with the cached reduced system; False if the solve failed.
@@ -332,26 +317,39 @@ class BoundedVI:
         it.
         """
         xnorm, snorm, fnorm = norms
-        reasons = PETSc.SNES.ConvergedReason
         self._residual(None, self.x, self.f)
-        active = self._active(*self._bounds[1:])
-        settled = it > 0 and np.array_equal(active, self._last_active)
-        settled = self.A.getComm().tompi4py().allreduce(settled, op=MPI.LAND)
-        self._last_active = active
+        stol = snes.getTolerances()[2]
+        return self._verdict(it, fnorm, self._active(*self._bounds[1:]), True,
+                             it > 0 and snorm < stol * xnorm)
+
+    def _verdict(self, it: int, fnorm: float, active: np.ndarray, natural_stop: bool,
+                 small_step: bool = False) -> int:
+        """The stopping tests of :meth:`_converged` (SNES) and :meth:`_newton` (``cached``).
+
+        With ``natural_stop`` first a settled active set with the natural residual below
+        ``tol``; then SNES's own tests on the reduced residual's norm ``fnorm``: a non-finite
+        norm, ``snes_atol``, ``snes_rtol`` relative to iteration 0, a small step (SNES's
+        ``snes_stol``, given as ``small_step``), ``snes_max_it``. Needs ``self.f`` = F(x).
+        """
+        reasons = PETSc.SNES.ConvergedReason
         if it == 0:
             self._fnorm0 = fnorm
-        # the natural residual only for a settled active set (``settled`` is the same on all
-        # ranks, so the collective call is too)
-        if settled and self._natural_residual(*self._bounds) <= self.tol:
-            return reasons.CONVERGED_FNORM_ABS  # informative only (see the module docs)
+        if natural_stop:
+            settled = it > 0 and np.array_equal(active, self._last_active)
+            settled = self.A.getComm().tompi4py().allreduce(settled, op=MPI.LAND)
+            self._last_active = active
+            # the natural residual only for a settled active set (``settled`` is the same on
+            # all ranks, so the collective call is too)
+            if settled and self._natural_residual(*self._bounds) <= self.tol:
+                return reasons.CONVERGED_FNORM_ABS  # informative only (see the module docs)
         if not np.isfinite(fnorm):
             return reasons.DIVERGED_FUNCTION_NANORINF
-        rtol, atol, stol, max_it = snes.getTolerances()
+        rtol, atol, max_it = self.tolerances
         if fnorm < atol:
             return reasons.CONVERGED_FNORM_ABS
         if it > 0 and fnorm <= rtol * self._fnorm0:
             return reasons.CONVERGED_FNORM_RELATIVE
-        if it > 0 and snorm < stol * xnorm:
+        if small_step:
             return reasons.CONVERGED_SNORM_RELATIVE
         if it >= max_it:
             return reasons.DIVERGED_MAX_IT
