@@ -210,10 +210,35 @@ def cmd_run(args) -> int:
         return _report_run(resume(out, args.set or [], progress=progress), out)
     if args.scene is None:
         raise SceneError(["scene: give a packaged scene name or a TOML file (or --resume OUT)"])
-    backend = args.backend or "fv"
+    backend = args.backend or "fem"
     s = _scene(args)
+    if args.backend is None:
+        _default_backend_models(s)
     out = Path(args.out or f"results/{s.name}-{backend}")
     return _report_run(run(s, backend=backend, out=out, progress=progress), out)
+
+
+def _default_backend_models(scene) -> None:
+    """Refuse a scene the default (FEM) backend does not model, before anything is written.
+
+    The error names ``--backend fv`` when the FV reference models the scene (serial runs).
+    """
+    from femgran.fem.solver import check_supported
+    from femgran.fv.solver import check_supported as fv_supported
+
+    try:
+        check_supported(scene)
+    except SceneError as err:
+        try:
+            fv_supported(scene)
+        except SceneError:
+            raise err from None
+        if _size() > 1:
+            raise err from None
+        raise SceneError(
+            [*err.errors, "--backend: the default (fem) does not model this scene; the FV"
+             " reference does: add --backend fv"]
+        ) from None
 
 
 def _seconds(t: float | None) -> str:
@@ -277,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_demo)
     sp = sub.add_parser("run", help="simulate a scene")
     _add_scene_args(sp, optional=True)
-    sp.add_argument("--backend", help="fv (finite-volume reference, the default) or fem")
+    sp.add_argument("--backend", help="fem (default) or fv (the finite-volume reference)")
     sp.add_argument("--out", help="output folder (default results/NAME-BACKEND)")
     sp.add_argument("--no-progress", action="store_true", help="no progress bar")
     sp.add_argument(

@@ -267,13 +267,11 @@ def check_supported(scene: Scene) -> None:
     if num.transport != "donor":
         errors.append(f"numerics.fem.transport: only 'donor' is implemented, got {num.transport!r}")
     if scene.boundary.solid_wall == "no-slip" and (
-        not viscous_rheology(scene)
-        or scene.physics.coulomb != "tensor"
-        or scene.geometry.mesh == "unstructured"
+        not viscous_rheology(scene) or scene.geometry.mesh == "unstructured"
     ):
         errors.append(
-            "boundary.solid_wall: 'no-slip' runs only with the tensor form's viscous step on"
-            " the structured channel in the fem backend (--set physics.coulomb=tensor --set"
+            "boundary.solid_wall: 'no-slip' runs only with the viscous step (either Coulomb"
+            " form) on the structured channel in the fem backend (--set"
             " numerics.fem.friction=regularised); or use --set boundary.solid_wall=free-slip"
         )
     # the thesis's component form runs as the projection along the mesh links or, regularised,

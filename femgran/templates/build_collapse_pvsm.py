@@ -3,7 +3,7 @@ r"""Builds ``collapse.pvsm.template`` from a real femgran output (run with ParaV
 Not part of femgran at run time: femgran only fills in the template
 (:func:`femgran.io.write_collapse_state`). Rebuild it with, e.g.::
 
-    femgran run set1 --set numerics.fv.dx=0.04 --set time.t_end=0.1 --out /tmp/pv-fv
+    femgran run set1 --backend fv --set numerics.fv.dx=0.04 --set time.t_end=0.1 --out /tmp/pv-fv
     xvfb-run -a pvpython femgran/templates/build_collapse_pvsm.py /tmp/pv-fv/fields.pvd \\
         femgran/templates/collapse.pvsm.template
 

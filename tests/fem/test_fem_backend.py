@@ -140,3 +140,21 @@ def test_a_diverged_run_keeps_its_output(tmp_path):
     assert res.status == "diverged"
     assert json.loads((tmp_path / "summary.json").read_text())["status"] == "diverged"
     assert (tmp_path / "fields.bp").is_dir()
+
+
+def test_femgran_run_defaults_to_the_fem_backend(tmp_path, capsys):
+    """``femgran run`` without ``--backend`` runs the FEM; a scene the FEM does not model but
+    the FV reference does is refused before anything is written, naming ``--backend fv``."""
+    from femgran.cli import main
+
+    sets = sum((["--set", s] for s in SMALL), [])
+    out = tmp_path / "run"
+    assert main(["run", "set1", *sets, "--out", str(out), "--no-progress"]) == 0
+    assert json.loads((out / "summary.json").read_text())["backend"] == "fem"
+    refused = tmp_path / "refused"
+    assert main(["run", "set1", *sets, "--set", "geometry.mesh=tri", "--out", str(refused),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "geometry.mesh: the fem backend's two-point facet" in err
+    assert "add --backend fv" in err
+    assert not refused.exists()

@@ -111,16 +111,20 @@ def test_launched_block_with_bed_as_rough_as_the_bulk_slides_rigidly():
     assert decel == pytest.approx(G * TAN26, rel=0.05)
 
 
-def test_launched_block_on_a_no_slip_bed_decelerates_at_the_bulk_friction():
+@pytest.mark.parametrize("form", ["tensor", "thesis"])
+def test_launched_block_on_a_no_slip_bed_decelerates_at_the_bulk_friction(form):
     """(1c) ``boundary.solid_wall = no-slip``: the bed is sheared by the bulk law (η of μ p).
 
     A rigid block launched at 1 m/s over a no-slip bed shears in its bottom half cell, where
     the traction is the bulk's, η(γ̇_w) γ̇_w ≈ μ p_w: it decelerates near g tan φ, as on a
     Coulomb bed of the bulk's φ (1b), and far from the free slide of a bed without friction.
-    Measured: 4.45 m/s² (g tan φ = 4.785; 4.51 on the Coulomb bed of 1b).
+    The thesis's component form (``physics.coulomb=thesis``) has the same traction in this
+    shear along the lab axes. Measured: tensor 4.45 m/s², thesis 4.54 m/s² (g tan φ =
+    4.785; 4.51 on the Coulomb bed of 1b).
     """
-    decel = _launched_block_deceleration("boundary.solid_wall=no-slip")
-    print(f"\nno-slip bed: block deceleration {decel:.4f} m/s² (g tan φ = {G * TAN26:.4f})")
+    decel = _launched_block_deceleration(f"physics.coulomb={form}", "boundary.solid_wall=no-slip")
+    print(f"\n{form} form, no-slip bed: block deceleration {decel:.4f} m/s²"
+          f" (g tan φ = {G * TAN26:.4f})")
     assert decel == pytest.approx(G * TAN26, rel=0.10)
 
 
@@ -623,3 +627,70 @@ def test_mu_of_i_runout_approaches_the_peer_solver_under_refinement():
     runouts = [r for _, r, _, _ in out]
     assert abs(runouts[2] - runouts[1]) < abs(runouts[1] - runouts[0])
     assert runouts[2] == pytest.approx(3.89, rel=0.10)
+
+
+
+#: The thesis's Coulomb law on the column of the μ(I) rung: its own scheme (the friction
+#: projection, Coulomb walls) with the donor inflow rule (without it a dilute sheet on the
+#: deposit, the packed rule's defect, moves the late front: FEM 4.37 against FV 3.85 x0 at 1 cm,
+#: t = 1 s; with it both come to rest with the same front), and the lab-frame viscous step with
+#: the grain-scale floor and a no-slip bed sheared by the bulk law (the terms with which the
+#: μ(I) rung converges).
+THESIS_LAW = {
+    "projection-donor": ["numerics.fem.friction=projection", "numerics.fem.inflow=donor"],
+    "regularised-no-slip": ["numerics.fem.friction=regularised", "boundary.solid_wall=no-slip"],
+}
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="rung 10 fails for the thesis's rate-independent Coulomb law: the runout grows by"
+    " as much or more at every halving (measured in the docstring)",
+)
+@pytest.mark.parametrize("variant", list(THESIS_LAW))
+def test_thesis_coulomb_runout_converges_under_refinement(variant):
+    """Rung 10 for the thesis's Coulomb law (τ_ij = s_ij p tan φ, φ = 26°) on the a = 2 dry
+    column of the μ(I) rung (Δt = 1 ms, to t = 1 s or rest) at h = 2, 1, 0.5 cm: the runout
+    must change by less at each halving, as the μ(I) rung's does.
+
+    Measured (2026-12-13, ``femgran run set1 --backend fem --set physics.fluid=none --set
+    physics.collisions=false --set physics.coulomb=thesis --set initial.aspect_ratio=2 --set
+    initial.x0=0.1 --set geometry.length=0.8 --set numerics.fem.dt=0.001 --set time.t_end=1.0
+    --set numerics.fem.h=H`` plus the variant's ``--set``), runout in x0 at h = 2 / 1 / 0.5 cm:
+
+    - projection-donor: 2.83 / 3.84 / 4.92 (+1.01, +1.08), at rest at 0.575 / 0.65 / 0.675 s,
+      the front curves 0.51 then 0.54 h0 apart; the FV reference the same to the digits
+      printed (``--backend fv --set numerics.fv.inflow=donor --set numerics.fv.dx=H``), which
+      at 0.25 cm stops at t = 0.065 s (its friction projection not converged, KKT error 2e-6);
+    - regularised-no-slip: 3.77 / 3.91 / 4.07 (+0.15, +0.16), not at rest at 1 s; its front
+      curves 0.109 then 0.079 h0 apart (μ(I): 0.083, 0.044).
+
+    The packed inflow rule's projection: 2.87 / 4.37 / 5.05 at t = 1 s, not at rest (the sheet
+    above). With the thesis's collisional stress (FV, packed rule): 3.05 / 3.83, and at 0.5 cm
+    a burst in the resting deposit stops the run at 0.646 s (energy check; 4.73 then).
+    """
+    out = []
+    for h in (0.02, 0.01, 0.005):
+        s = scenes.get(
+            "set1",
+            [
+                "physics.fluid=none",
+                "physics.collisions=false",
+                "physics.coulomb=thesis",
+                *THESIS_LAW[variant],
+                "initial.aspect_ratio=2",
+                "initial.x0=0.1",
+                "geometry.length=0.8",
+                "numerics.fem.dt=0.001",
+                "output.paraview=false",
+                "output.png=false",
+                f"numerics.fem.h={h}",
+                "time.t_end=1.0",
+            ],
+        )
+        res = run(s, backend="fem")
+        assert res.status == "completed"
+        out.append(res.summary["runout"])
+        print(f"\n{variant}, h = {h} m: runout {out[-1]:.3f} x0")
+    assert abs(out[2] - out[1]) < abs(out[1] - out[0])

@@ -26,7 +26,7 @@ Dry (``physics.fluid=none``) A1.1 and A1.7 give the same u_F, 1.546 m/s (without
 diameter enters only through the fluid): k–ε air slows the 3 mm column by 0.7 % and speeds the
 0.2 mm column up by 3.4 %; dry, sieving alone lifts A1.4 to 1.572 m/s (it then diverges at
 0.645 s, the dry species step having no trace rule), air removes that gain. Repeat one point with
-``femgran run A1.4 --set initial.aspect_ratio=6 --set numerics.fv.dx=0.01
+``femgran run A1.4 --backend fv --set initial.aspect_ratio=6 --set numerics.fv.dx=0.01
 --set geometry.length=1.0 --set time.t_end=0.7``.
 """
 

@@ -17,7 +17,7 @@ L = 0.8 m, 1 cm cells, Δt = 2.5 ms, to 1 s. Measured (FV, this machine, about a
 Water slows the front threefold (reproduced). The grain-size trend is not: in air the FV front
 is *faster* for smaller grains (the collisional viscosity, ∝ d², falls with d while the air's
 drag stays small), in water it is flat within 3 %. Repeat with
-``femgran run set6 --set initial.aspect_ratio=2 --set geometry.length=0.8
+``femgran run set6 --backend fv --set initial.aspect_ratio=2 --set geometry.length=0.8
 --set numerics.fv.dx=0.01 --set numerics.fv.dt=0.0025 --set time.t_end=1.0``.
 """
 

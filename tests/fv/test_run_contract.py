@@ -24,8 +24,8 @@ REQUIRED = ["backend", "scene", "status", "message", "cells", "dofs", "dt", "ste
 @pytest.fixture(scope="module")
 def completed(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
-    code = main(["run", "set1", *sum((["--set", s] for s in SMALL), []), "--out", str(out),
-                 "--no-progress"])
+    code = main(["run", "set1", "--backend", "fv", *sum((["--set", s] for s in SMALL), []),
+                 "--out", str(out), "--no-progress"])
     return code, out
 
 
@@ -74,8 +74,8 @@ def test_paraview_files_hold_the_fields(completed):
 def test_diverging_run_stops_with_message_and_keeps_output(tmp_path, capsys):
     bad = SMALL + ["physics.friction=false", "numerics.fv.dt=0.04", "time.output_interval=0.04",
                    "time.t_end=0.4", "numerics.fv.max_halvings=0"]
-    code = main(["run", "set1", *sum((["--set", s] for s in bad), []), "--out", str(tmp_path),
-                 "--no-progress"])
+    code = main(["run", "set1", "--backend", "fv", *sum((["--set", s] for s in bad), []),
+                 "--out", str(tmp_path), "--no-progress"])
     assert code == 1
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["status"] == "diverged"
