@@ -65,6 +65,7 @@ from femgran.checkpoint import Stateful
 from femgran.closures.drag import drag_function, slip_speed
 from femgran.closures.xp import NP
 from femgran.fem import terms
+from femgran.fem.facet_transport import FacetTransport
 from femgran.fem.joint import FacetJoint
 from femgran.fem.lcp import PIVOTING, BoundedVI, set_options
 from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed, _options
@@ -391,6 +392,11 @@ class FluidPhase(Stateful):
         self.viscous = StaggeredViscosity(s, self.u0)
         self.f_momentum0 = fem.form(self.viscous.transport(uu, v, self.g0_centre,
                                                            self.g0_vertex, wall))
+        # the same from facet arrays when the solver assembles its transport so (quadrilaterals)
+        self.transport0 = None
+        if s.transport is not None:
+            self.transport0 = FacetTransport(s, self.g0_centre, self.g0_vertex, self.viscous,
+                                             wall)
         self.f_g0_vertex = fem.form(ufl.inner(self.g0, ufl.TestFunction(s._P1)) * m.dx_vertex)
         self.f_transpose = fem.form(self.viscous.transpose(v))
         self.turbulence = None  # k–ε (physics.fluid = "k-epsilon"), femgran.fem.turbulence
@@ -403,6 +409,8 @@ class FluidPhase(Stateful):
     def _build_solvers(self) -> None:
         s = self.s
         self.A0 = dolfinx.fem.petsc.create_matrix(self.f_momentum0)
+        if self.transport0 is not None:
+            self.transport0.attach(self.A0)
         self._kd = []
         for _ in range(2):
             K = PETSc.Mat().createAIJ(s.A.getSizes(), nnz=(1, 0), comm=s.comm)
@@ -725,12 +733,16 @@ class FluidPhase(Stateful):
         s = self.s
         nv, dt, inner = s._nv, s.dt, s.inner
         A, A0 = s.A, self.A0
-        A.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(A, s.f_momentum, bcs=[s.bc])
-        A.assemble()
-        A0.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(A0, self.f_momentum0, bcs=[s.bc])
-        A0.assemble()
+        if self.transport0 is not None:  # the forms from facet arrays (facet_transport)
+            s.transport.assemble(A)
+            self.transport0.assemble(A0)
+        else:
+            A.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(A, s.f_momentum, bcs=[s.bc])
+            A.assemble()
+            A0.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(A0, self.f_momentum0, bcs=[s.bc])
+            A0.assemble()
         k_dt = (inner * kappa / dt)[:nv]
         s._diag.setArray((inner * mass / dt)[:nv] + k_dt)
         A.setDiagonal(s._diag, addv=PETSc.InsertMode.ADD_VALUES)

@@ -116,7 +116,7 @@ from petsc4py import PETSc
 
 from femgran.checkpoint import Stateful
 from femgran.closures.kinetic import viscosity_floor
-from femgran.fem import terms
+from femgran.fem import facet_transport, terms
 from femgran.fem.friction import LinkFriction, Overburden, wall_friction
 from femgran.fem.lcp import BoundedVI, set_options
 from femgran.fem.mesh import ColumnBins, channel_coordinates, channel_mesh, rotation_matrix
@@ -412,6 +412,10 @@ class FEMSolver(Stateful):
     #: follow from c (:meth:`_restored`)
     STATE = ("c", "u", "p", "_lam", "t", "n", "dt", "_energy_low", "fluid")
 
+    #: the transport operators from facet arrays (:mod:`femgran.fem.facet_transport`) on
+    #: quadrilaterals; the mixtures keep the UFL assembly (:class:`~femgran.fem.species.FEMMixture`)
+    FACET_TRANSPORT = True
+
     def __new__(cls, scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD):
         """Several (or split) species are solved by :class:`~femgran.fem.species.FEMMixture`."""
         if cls is FEMSolver and len(effective_species(scene)) > 1:
@@ -685,8 +689,10 @@ class FEMSolver(Stateful):
         into_to = u > 0.0  # the receiving cell: "to" for a positive flux
         opp = np.where(into_to, opp_to, opp_from)
         beyond = np.where(into_to, out_to, out_from) * U[opp] / self.length[opp]
-        held = np.minimum(np.maximum(beyond, 0.0), np.abs(u) / length)
-        U[:nv] = np.where(unfed, np.sign(u) * held * length, u)
+        # compared as fluxes (dof units): through speeds, sign(u) held length could exceed |u|
+        # by an ulp
+        held = np.minimum(np.maximum(beyond, 0.0) * length, np.abs(u))
+        U[:nv] = np.where(unfed, np.sign(u) * held, u)
         self.u.x.scatter_forward()
 
     def _two_point_mass(self) -> np.ndarray:
@@ -754,6 +760,15 @@ class FEMSolver(Stateful):
 
     def _build_solvers(self) -> None:
         self.A = dolfinx.fem.petsc.create_matrix(self.f_momentum)
+        # f_momentum assembled from facet arrays on quadrilaterals (the form defines it and is
+        # the check, tests/fem/test_facet_transport.py); None: the UFL assembly
+        self.transport = None
+        if facet_transport.ENABLED and not self.simplex and self.FACET_TRANSPORT:
+            visc = self.collisions.viscosity if self.collisions is not None else None
+            self.transport = facet_transport.FacetTransport(
+                self, self.g_centre, self.g_vertex, visc
+            )
+            self.transport.attach(self.A)
         self._diag = self.A.createVecLeft()
         self._rhs = self.A.createVecLeft()
         self._sol = self.A.createVecRight()
@@ -1339,9 +1354,12 @@ class FEMSolver(Stateful):
         U_old = self.u.x.array if U_old is None else U_old
         gravity_flux = self.gravity_flux if gravity_flux is None else gravity_flux
         A = self.A
-        A.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(A, self.f_momentum, bcs=[self.bc])
-        A.assemble()
+        if self.transport is not None:
+            self.transport.assemble(A)
+        else:
+            A.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(A, self.f_momentum, bcs=[self.bc])
+            A.assemble()
         nv = self._nv
         m_dt = (self.inner * mass / self.dt)[:nv]
         self._diag.setArray(m_dt)

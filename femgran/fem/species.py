@@ -219,6 +219,13 @@ class FEMMixture(FEMSolver):
     #: solid–solid pairs too); the facet sides and mixture totals follow (:meth:`_restored`)
     STATE = ("cs", "us", "p_species", "_lams", "_mus", "t", "n", "dt", "_energy_low", "fluid")
 
+    #: the mixtures assemble their transport operators from the UFL forms: from facet arrays
+    #: (equal to 4e-16) the split-species test's corner pressure near arrest, which jumps by 20 %
+    #: from step to step, differed from the monodisperse run's by 2.5e-5 of its peak at F = 0.25
+    #: against the test's 1e-5 (7e-7 with UFL; a 1-ulp change of the UFL path's mass fluxes moved
+    #: it by up to 1.3e-5 per step): that bound sits at the round-off sensitivity, not decided here
+    FACET_TRANSPORT = False
+
     def __init__(self, scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD):
         check_supported(scene)
         self.scene = scene

@@ -131,6 +131,10 @@ class MixtureFluid(FluidPhase):
         s, nb = self.s, self.nb
         self.A0 = dolfinx.fem.petsc.create_matrix(self.f_momentum0)
         self.As = [dolfinx.fem.petsc.create_matrix(s.f_momentum) for _ in range(nb - 1)]
+        if self.transport0 is not None:  # the forms from facet arrays (facet_transport)
+            self.transport0.attach(self.A0)
+            for A in self.As:
+                s.transport.attach(A)
         self._kd = {}
         blocks = [[None] * nb for _ in range(nb)]
         blocks[0][0] = self.A0
@@ -405,9 +409,12 @@ class MixtureFluid(FluidPhase):
             s.G.x.array[:] = par["gamma"] * s._upwind(s._sides[a], U) * U
             s.g_centre.interpolate(s.G)
             s.g_vertex.x.array[:] = s._assemble(s.f_g_vertex) / s._lumped_p1
-            A.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(A, s.f_momentum, bcs=[s.bc])
-            A.assemble()
+            if self.transport0 is not None:
+                s.transport.assemble(A)
+            else:
+                A.zeroEntries()
+                dolfinx.fem.petsc.assemble_matrix(A, s.f_momentum, bcs=[s.bc])
+                A.assemble()
             s._diag.setArray((inner * masses[a] / dt)[:nv] + k_dt[a])
             A.setDiagonal(s._diag, addv=PETSc.InsertMode.ADD_VALUES)
             diag[:, a + 1, a + 1] = A.getDiagonal().getArray(readonly=True)
@@ -422,9 +429,12 @@ class MixtureFluid(FluidPhase):
         self.g0_centre.interpolate(self.g0)
         self.g0_vertex.x.array[:] = s._assemble(self.f_g0_vertex) / s._lumped_p1
         A0 = self.A0
-        A0.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(A0, self.f_momentum0, bcs=[s.bc])
-        A0.assemble()
+        if self.transport0 is not None:
+            self.transport0.assemble(A0)
+        else:
+            A0.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(A0, self.f_momentum0, bcs=[s.bc])
+            A0.assemble()
         s._diag.setArray((inner * m0 / dt)[:nv] + sum(k_dt))
         A0.setDiagonal(s._diag, addv=PETSc.InsertMode.ADD_VALUES)
         diag[:, 0, 0] = A0.getDiagonal().getArray(readonly=True)
