@@ -133,6 +133,7 @@ from femgran.fv.solver import (
     PACKING_TOL,
     SolverDiverged,
     StepInfo,
+    SubSolveFailed,
     _CourantExceeded,
     check_energy,
     halves,
@@ -208,18 +209,6 @@ SUBSTEPS: dict[str, tuple[str, dict]] = {
     # the joint (p0, p) VI (femgran.fem.fluid), over femgran.fem.lcp.DEFAULT_OPTIONS
     "fluid_pressure": ("femgran_fluid_pressure_", {}),
 }
-
-
-class SubSolveFailed(SolverDiverged):
-    """A sub-step's variational inequality (packing, friction) did not converge.
-
-    :meth:`FEMSolver.step` redoes such a step as two half steps, as one whose transport
-    exceeds the Courant limit, up to ``numerics.fem.max_halvings`` times.
-    """
-
-    def __init__(self, message: str, t: float, step: int, field_name: str, where=None):
-        self.detail = message
-        super().__init__(message, t, step, field_name, where)
 
 
 def check_supported(scene: Scene) -> None:

@@ -511,7 +511,12 @@ class FluidPhase(Stateful):
         The matrix is not symmetric; the semismooth Newton (primal–dual active set) method
         of :func:`~femgran.fv.lcp.solve_box_qp` solves it with infinite bounds on p0.
         """
-        from femgran.fv.solver import PACKED, PACKING_TOL, SolverDiverged, _side_weights
+        from femgran.fv.solver import (
+            PACKED,
+            PACKING_TOL,
+            SubSolveFailed,
+            _side_weights,
+        )
 
         gr = s.grid
         hu, hv, hw, hz = hat
@@ -565,7 +570,7 @@ class FluidPhase(Stateful):
                            grad_tol=PACKING_TOL * gr.cell_volume / s._h, cache=self._lcp_cache,
                            permc_spec="MMD_AT_PLUS_A")
         if not res.converged:
-            raise SolverDiverged(
+            raise SubSolveFailed(
                 f"fluid and packing pressures did not converge (KKT error {res.kkt_error:.2e})",
                 s.t, s.n, "p0")
         p0 = np.zeros(n)

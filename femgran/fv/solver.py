@@ -143,6 +143,19 @@ class SolverDiverged(RuntimeError):
         super().__init__(f"t = {t:.4g} s, step {step}: {field_name}{loc}: {message}")
 
 
+class SubSolveFailed(SolverDiverged):
+    """A sub-step's complementarity or friction problem did not converge.
+
+    The step is redone as two half steps, as one whose transport exceeds the Courant limit,
+    up to the backend's ``max_halvings`` times (:meth:`FVSolver.step`,
+    :meth:`femgran.fem.solver.FEMSolver.step`); then the run stops with the message.
+    """
+
+    def __init__(self, message: str, t: float, step: int, field_name: str, where=None):
+        self.detail = message
+        super().__init__(message, t, step, field_name, where)
+
+
 @dataclass
 class StepInfo:
     """What one step did: iterations, solver counts, timings per phase (s)."""
@@ -408,6 +421,8 @@ class FVSolver(Stateful):
         whose starting velocities already exceed that limit (:meth:`start_courant`) is split
         without being tried: the attempt would be thrown away (measured on the dry set 1,
         a = 3, 1 cm, Δt = 2.5 ms, FEM: all 290 such steps of 600 were halved, and 1 other).
+        A step whose packing, friction or joint pressure problem does not converge
+        (:class:`SubSolveFailed`) is halved alike, as in the FEM backend.
         """
         if not hasattr(self, "_pe0"):  # the energy budget, from the state the run starts with
             self._pe0 = self.potential_energy() + self.kinetic_energy()
@@ -455,8 +470,11 @@ class FVSolver(Stateful):
             if self.fluid is not None:
                 return self.fluid.step(self, dt)
             return self._step(dt)
-        except _CourantExceeded as exc:
+        except (_CourantExceeded, SubSolveFailed) as exc:
             rejected = time.perf_counter() - t0  # the attempt's work, redone as two halves
+            if level >= self.num.max_halvings and isinstance(exc, SubSolveFailed):
+                raise SolverDiverged(f"{exc.detail}, even at Δt/{2**level}", exc.t, exc.step,
+                                     exc.field, exc.where) from None
             if level >= self.num.max_halvings:
                 raise SolverDiverged(
                     f"outflow Courant number {exc.courant:.3g} > 1 even at Δt/{2**level}",
@@ -797,7 +815,7 @@ class FVSolver(Stateful):
         res = solve_box_qp(A, links.C @ flat, -bound, bound, x0=lam0, tridiagonal=True,
                            grad_tol=FRICTION_TOL * self.num.tol_velocity)
         if not res.converged:
-            raise SolverDiverged(
+            raise SubSolveFailed(
                 f"friction projection did not converge (KKT error {res.kkt_error:.2e})",
                 self.t, self.n, "friction")
         out = flat + minv * (links.CT @ res.x)
@@ -854,7 +872,7 @@ class FVSolver(Stateful):
                            grad_tol=PACKING_TOL * gr.cell_volume / self._h,
                            cache=self._lcp_cache)
         if not res.converged:
-            raise SolverDiverged(
+            raise SubSolveFailed(
                 f"packing complementarity did not converge (KKT error {res.kkt_error:.2e})",
                 self.t, self.n, "p")
         p[cand] = res.x

@@ -71,6 +71,7 @@ from femgran.fv.solver import (
     FVSolver,
     SolverDiverged,
     StepInfo,
+    SubSolveFailed,
     _chain_operator,
     _CourantExceeded,
     _outflow_courant,
@@ -628,7 +629,7 @@ class FVMixture(FVSolver):
                 cache=self._fric_cache.setdefault(comp, {}),
                 grad_tol=FRICTION_TOL * self.num.tol_velocity)
             if not res.converged:
-                raise SolverDiverged(
+                raise SubSolveFailed(
                     f"friction projection of the species did not converge (KKT error"
                     f" {res.kkt_error:.2e})", self.t, self.n, "friction")
             its += res.iterations
@@ -726,7 +727,7 @@ class FVMixture(FVSolver):
             # Xα << 1 (scaled by 1/Xα) asks 1/Xα times more (as the moving-fluid step)
             res = physical_kkt(Lc, q[cand], lower, upper, res, scale[cand], tol)
         if not res.converged:
-            raise SolverDiverged(
+            raise SubSolveFailed(
                 f"packing complementarity of the species did not converge (KKT error"
                 f" {res.kkt_error:.2e})", self.t, self.n, "p")
         p[cand] = res.x

@@ -338,7 +338,7 @@ class MixtureFluid(FluidPhase):
         responses added back), the impulses and the QP iterations.
         """
         from femgran.fv.interspecies import joint_friction, pair_bounds
-        from femgran.fv.solver import FRICTION_TOL, SolverDiverged
+        from femgran.fv.solver import FRICTION_TOL, SubSolveFailed
 
         gr = s.grid
         n = len(s.species)
@@ -370,7 +370,7 @@ class MixtureFluid(FluidPhase):
                 cache=self._fric_cache.setdefault(comp, {}),
                 grad_tol=FRICTION_TOL * s.num.tol_velocity)
             if not res.converged:
-                raise SolverDiverged(
+                raise SubSolveFailed(
                     f"friction projection of the species did not converge (KKT error"
                     f" {res.kkt_error:.2e})", s.t, s.n, "friction")
             its += res.iterations
@@ -405,7 +405,7 @@ class MixtureFluid(FluidPhase):
             pβ >= 0 ⊥ Xβ δβ ΔV/(c Δt) + Σ_f A ωβ,f uβ,f >= 0,
         every velocity u_k = û_k − Σ_j R[k, j] ∇p_j with the per-face response R.
         """
-        from femgran.fv.solver import PACKED, PACKING_TOL, SolverDiverged
+        from femgran.fv.solver import PACKED, PACKING_TOL, SubSolveFailed
         from femgran.fv.species import _species_weights
 
         gr = s.grid
@@ -478,7 +478,7 @@ class MixtureFluid(FluidPhase):
             # scaled by 1/Xβ, which for a species of share Xβ << 1 asks 1/Xβ times more
             res = physical_kkt(sub, qq[rows], lower, upper, res, scale[rows], tol)
         if not res.converged:
-            raise SolverDiverged(
+            raise SubSolveFailed(
                 f"fluid and species pressures did not converge (KKT error {res.kkt_error:.2e})",
                 s.t, s.n, "p0")
         p0 = np.zeros(ncell)

@@ -224,6 +224,38 @@ def test_step_halving_rescues_a_too_large_time_step():
     bounds_and_mass(sol)
 
 
+@pytest.mark.parametrize("halvings", [0, 6])
+def test_a_friction_projection_that_does_not_converge_halves_the_step(monkeypatch, halvings):
+    """A step whose friction projection fails is redone as two half steps, as the FEM's is;
+    without halvings the run stops naming the sub-step and Δt. (The first friction solve of
+    the run is made to fail. Measured case, the dry a = 2 column at 0.25 cm cells, Δt = 1 ms,
+    donor rule: stopped at t = 0.065 s on KKT error 2e-6 before; with the halvings at 0.081 s,
+    failing even at Δt/64 on KKT error 2.7e-7: not rescued there.)"""
+    from femgran.fv import solver as fv_solver
+
+    real, calls = fv_solver.solve_box_qp, []
+
+    def failing_once(A, b, lower, upper, **kw):
+        res = real(A, b, lower, upper, **kw)
+        calls.append(kw.get("tridiagonal", False))
+        if kw.get("tridiagonal") and calls.count(True) == 1:  # the friction chains' solve
+            res.converged = False
+        return res
+
+    monkeypatch.setattr(fv_solver, "solve_box_qp", failing_once)
+    sol = FVSolver(scene("initial.aspect_ratio=2", "geometry.length=0.8", "numerics.fv.dx=0.02",
+                         "numerics.fv.dt=0.0025", f"numerics.fv.max_halvings={halvings}"))
+    if halvings == 0:
+        with pytest.raises(SolverDiverged, match=r"friction: friction projection did not"
+                           r" converge \(KKT error .*\), even at Δt/1"):
+            sol.step()
+        return
+    info = sol.step()
+    assert info.substeps == 2 and info.timings["rejected"] > 0.0
+    assert sol.t == pytest.approx(0.0025)
+    bounds_and_mass(sol)
+
+
 def test_stable_configuration_is_not_flagged():
     s = scene("physics.friction=false", "initial.aspect_ratio=2", "geometry.length=0.8",
               "numerics.fv.dx=0.02", "numerics.fv.dt=0.0025")
