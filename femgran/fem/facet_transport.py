@@ -44,11 +44,12 @@ energies and corner pressure after them the same to 13 digits.
 from __future__ import annotations
 
 import basix
+import dolfinx.fem.petsc
 import numpy as np
 import scipy.sparse as sp
 from petsc4py import PETSc
 
-__all__ = ["ENABLED", "FacetTransport"]
+__all__ = ["ENABLED", "FacetTransport", "assemble_transport"]
 
 #: the solvers assemble their transport operators from facet arrays on quadrilaterals; False:
 #: from the UFL forms (read when a solver is built; the tests' reference path)
@@ -124,6 +125,17 @@ class _Basis:
         jinv = adj / det[:, None, None]
         dphi = _einsum("cjik,ckl->cjil", dphi_ref, jinv)
         return phi, x, J, dphi, det
+
+
+def _at_vertices(basis: _Basis, cells: np.ndarray, vertex: np.ndarray):
+    """Basis values (n, 4, 2) and J (n, 2, 2) of ``cells`` at their reference vertex ``vertex``."""
+    phi = np.empty((cells.size, 4, 2))
+    J = np.empty((cells.size, 2, 2))
+    for v in range(4):
+        sel = vertex == v
+        if np.any(sel):
+            phi[sel], _, J[sel] = basis.at(cells[sel], _REF[v])
+    return phi, J
 
 
 def _normal(J: np.ndarray, facet: np.ndarray) -> np.ndarray:
@@ -256,24 +268,15 @@ class FacetTransport:
             if not np.all(nodes[km, am] == node):
                 raise RuntimeError("FacetTransport: the two cells of a facet share no vertex")
             self._vert_local[:, p, 0], self._vert_local[:, p, 1] = ap, am
-            phis, Js = [], []
-            for cells, a in ((kp, ap), (km, am)):
-                phi = np.empty((nf, 4, 2))
-                J = np.empty((nf, 2, 2))
-                for v in range(4):
-                    sel = a == v
-                    if np.any(sel):
-                        phi[sel], _, J[sel] = basis.at(cells[sel], _REF[v])
-                phis.append(phi)
-                Js.append(J)
-            n_plus = _normal(Js[0], jp)
+            (phi_p, J_p), (phi_m, _) = _at_vertices(basis, kp, ap), _at_vertices(basis, km, am)
+            n_plus = _normal(J_p, jp)
             self._vert_n[:, p] = n_plus
             t = np.stack([-n_plus[:, 1], n_plus[:, 0]], -1)
-            bp = _einsum("cji,ci->cj", phis[0], t)
-            bm = _einsum("cji,ci->cj", phis[1], t)
-            ones_n = np.abs(_einsum("cji,ci->c", phis[0], n_plus))
+            bp = _einsum("cji,ci->cj", phi_p, t)
+            bm = _einsum("cji,ci->cj", phi_m, t)
+            ones_n = np.abs(_einsum("cji,ci->c", phi_p, n_plus))
             self._vert_d[:, p] = 1.0 / (0.5 * (vol[kp] + vol[km]) * ones_n)
-            w = 0.5 * _facet_size(Js[0], jp)
+            w = 0.5 * _facet_size(J_p, jp)
             c = np.concatenate([bp, -bm], axis=1)  # the trial's tangential jump
             both = np.concatenate([dofs[kp], dofs[km]], axis=1)
             add(
@@ -301,12 +304,7 @@ class FacetTransport:
             for p in range(2):
                 a = _FACETS[jw, p]
                 self._wall_local[:, p] = a
-                phi = np.empty((nw, 4, 2))
-                J = np.empty((nw, 2, 2))
-                for v in range(4):
-                    sel = a == v
-                    if np.any(sel):
-                        phi[sel], _, J[sel] = basis.at(kw[sel], _REF[v])
+                phi, J = _at_vertices(basis, kw, a)
                 nrm = _normal(J, jw)
                 te = np.stack([-nrm[:, 1], nrm[:, 0]], -1)
                 b = _einsum("cji,ci->cj", phi, te)
@@ -393,3 +391,17 @@ class FacetTransport:
     def assemble(self, mat: PETSc.Mat) -> None:
         """Write the operator into ``mat`` (attached), overwriting all of its entries."""
         mat.setValuesCOO(self.values(), addv=PETSc.InsertMode.INSERT_VALUES)
+
+
+def assemble_transport(mat: PETSc.Mat, transport: FacetTransport | None, form, bc) -> None:
+    """Write the transport operator into ``mat``, from facet arrays or from its UFL form.
+
+    ``form`` (with the wall condition ``bc``) is assembled when ``transport`` is None
+    (triangles, mixtures, :data:`ENABLED` off).
+    """
+    if transport is not None:
+        transport.assemble(mat)
+        return
+    mat.zeroEntries()
+    dolfinx.fem.petsc.assemble_matrix(mat, form, bcs=[bc])
+    mat.assemble()

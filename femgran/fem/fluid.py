@@ -65,7 +65,7 @@ from femgran.checkpoint import Stateful
 from femgran.closures.drag import drag_function, slip_speed
 from femgran.closures.xp import NP
 from femgran.fem import terms
-from femgran.fem.facet_transport import FacetTransport
+from femgran.fem.facet_transport import FacetTransport, assemble_transport
 from femgran.fem.joint import FacetJoint
 from femgran.fem.lcp import PIVOTING, BoundedVI, set_options
 from femgran.fem.solver import MAX_ITERATIONS, TOL_VELOCITY, SubSolveFailed, _options
@@ -733,16 +733,8 @@ class FluidPhase(Stateful):
         s = self.s
         nv, dt, inner = s._nv, s.dt, s.inner
         A, A0 = s.A, self.A0
-        if self.transport0 is not None:  # the forms from facet arrays (facet_transport)
-            s.transport.assemble(A)
-            self.transport0.assemble(A0)
-        else:
-            A.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(A, s.f_momentum, bcs=[s.bc])
-            A.assemble()
-            A0.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(A0, self.f_momentum0, bcs=[s.bc])
-            A0.assemble()
+        assemble_transport(A, s.transport, s.f_momentum, s.bc)
+        assemble_transport(A0, self.transport0, self.f_momentum0, s.bc)
         k_dt = (inner * kappa / dt)[:nv]
         s._diag.setArray((inner * mass / dt)[:nv] + k_dt)
         A.setDiagonal(s._diag, addv=PETSc.InsertMode.ADD_VALUES)

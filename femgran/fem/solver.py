@@ -1343,12 +1343,7 @@ class FEMSolver(Stateful):
         U_old = self.u.x.array if U_old is None else U_old
         gravity_flux = self.gravity_flux if gravity_flux is None else gravity_flux
         A = self.A
-        if self.transport is not None:
-            self.transport.assemble(A)
-        else:
-            A.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(A, self.f_momentum, bcs=[self.bc])
-            A.assemble()
+        facet_transport.assemble_transport(A, self.transport, self.f_momentum, self.bc)
         nv = self._nv
         m_dt = (self.inner * mass / self.dt)[:nv]
         self._diag.setArray(m_dt)

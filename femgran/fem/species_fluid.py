@@ -47,6 +47,7 @@ from petsc4py import PETSc
 
 from femgran.closures.drag import drag_function, drag_work, slip_speed
 from femgran.closures.xp import NP
+from femgran.fem.facet_transport import assemble_transport
 from femgran.fem.fluid import FluidPhase
 from femgran.fem.joint import FacetJoint
 from femgran.fem.lcp import PIVOTING, BoundedVI
@@ -409,12 +410,7 @@ class MixtureFluid(FluidPhase):
             s.G.x.array[:] = par["gamma"] * s._upwind(s._sides[a], U) * U
             s.g_centre.interpolate(s.G)
             s.g_vertex.x.array[:] = s._assemble(s.f_g_vertex) / s._lumped_p1
-            if self.transport0 is not None:
-                s.transport.assemble(A)
-            else:
-                A.zeroEntries()
-                dolfinx.fem.petsc.assemble_matrix(A, s.f_momentum, bcs=[s.bc])
-                A.assemble()
+            assemble_transport(A, s.transport, s.f_momentum, s.bc)
             s._diag.setArray((inner * masses[a] / dt)[:nv] + k_dt[a])
             A.setDiagonal(s._diag, addv=PETSc.InsertMode.ADD_VALUES)
             diag[:, a + 1, a + 1] = A.getDiagonal().getArray(readonly=True)
@@ -429,12 +425,7 @@ class MixtureFluid(FluidPhase):
         self.g0_centre.interpolate(self.g0)
         self.g0_vertex.x.array[:] = s._assemble(self.f_g0_vertex) / s._lumped_p1
         A0 = self.A0
-        if self.transport0 is not None:
-            self.transport0.assemble(A0)
-        else:
-            A0.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(A0, self.f_momentum0, bcs=[s.bc])
-            A0.assemble()
+        assemble_transport(A0, self.transport0, self.f_momentum0, s.bc)
         s._diag.setArray((inner * m0 / dt)[:nv] + sum(k_dt))
         A0.setDiagonal(s._diag, addv=PETSc.InsertMode.ADD_VALUES)
         diag[:, 0, 0] = A0.getDiagonal().getArray(readonly=True)

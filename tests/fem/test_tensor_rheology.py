@@ -435,18 +435,16 @@ def test_heap_below_the_friction_angle_comes_to_rest(wall):
     bounds_and_mass(sol, c_min)
 
 
-def mu_i_column(*extra: str):
-    """The dry a = 2 column of the μ(I) rung (x0 = 0.1 m, 0.8 m channel, Δt = 1 ms).
+def column(*extra: str):
+    """The dry a = 2 column of the rungs (x0 = 0.1 m, 0.8 m channel, Δt = 1 ms, no collisions).
 
-    ``extra``: further overrides (the mesh size and the end time).
+    ``extra``: the law and further overrides (the mesh size and the end time).
     """
     return scenes.get(
         "set1",
         [
             "physics.fluid=none",
             "physics.collisions=false",
-            *TENSOR,
-            "physics.rheology=mu_i",
             "initial.aspect_ratio=2",
             "initial.x0=0.1",
             "geometry.length=0.8",
@@ -456,6 +454,11 @@ def mu_i_column(*extra: str):
             *extra,
         ],
     )
+
+
+def mu_i_column(*extra: str):
+    """The column of the μ(I) rung: the tensor form with μ(I); ``extra`` as :func:`column`."""
+    return column(*TENSOR, "physics.rheology=mu_i", *extra)
 
 
 def test_mu_of_i_column_fails_and_spreads_at_2_cm():
@@ -678,23 +681,8 @@ def test_thesis_coulomb_runout_converges_under_refinement(variant):
     """
     out = []
     for h in (0.02, 0.01, 0.005):
-        s = scenes.get(
-            "set1",
-            [
-                "physics.fluid=none",
-                "physics.collisions=false",
-                "physics.coulomb=thesis",
-                *THESIS_LAW[variant],
-                "initial.aspect_ratio=2",
-                "initial.x0=0.1",
-                "geometry.length=0.8",
-                "numerics.fem.dt=0.001",
-                "output.paraview=false",
-                "output.png=false",
-                f"numerics.fem.h={h}",
-                "time.t_end=1.0",
-            ],
-        )
+        s = column("physics.coulomb=thesis", *THESIS_LAW[variant], f"numerics.fem.h={h}",
+                   "time.t_end=1.0")
         res = run(s, backend="fem")
         assert res.status == "completed"
         out.append(res.summary["runout"])
