@@ -80,6 +80,12 @@ COLLISIONAL_LIMIT = 1.0
 #: accuracy to about 1e-8 m/s), and the relative change of a packed cell's volume per step.
 FRICTION_TOL = 1.0e-4
 PACKING_TOL = 1.0e-10
+#: Active-set iterations allowed to a friction projection: this many, or one per link of the
+#: longest chain when that is more. The primal–dual active-set method settles in finitely
+#: many iterations on these tridiagonal M-matrices, but more of them on longer chains: at
+#: 0.25 cm (dry a = 2 column, donor rule, the 161-link vertical chains) a step of t = 0.065 s
+#: needed 59, and 50 stopped the run (KKT error 2e-6, even at Δt/64).
+FRICTION_ITERATIONS = 50
 #: Allowed rise of the mechanical energy (kinetic + potential) above the lowest it has been in
 #: the run, as a fraction of M g h0 (:func:`check_energy`).
 ENERGY_TOL = 2.0e-2
@@ -813,7 +819,8 @@ class FVSolver(Stateful):
             return vel, None, 0
         flat = vel.ravel()
         res = solve_box_qp(A, links.C @ flat, -bound, bound, x0=lam0, tridiagonal=True,
-                           grad_tol=FRICTION_TOL * self.num.tol_velocity)
+                           grad_tol=FRICTION_TOL * self.num.tol_velocity,
+                           max_iterations=friction_iterations(self.grid))
         if not res.converged:
             raise SubSolveFailed(
                 f"friction projection did not converge (KKT error {res.kkt_error:.2e})",
@@ -899,6 +906,14 @@ class FVSolver(Stateful):
             raise SolverDiverged(
                 f"negative volume fraction {c.min():.3g} (time step too large for the"
                 " donor-cell transport?)", self.t, self.n, "c", _where(gr, at))
+
+
+def friction_iterations(grid: Grid) -> int:
+    """Active-set iterations allowed to a friction projection on ``grid``.
+
+    :data:`FRICTION_ITERATIONS`, or one per link of the grid's longest chain when that is more.
+    """
+    return max(FRICTION_ITERATIONS, grid.nx + 1, grid.ny + 1)
 
 
 def _where(grid: Grid, idx) -> str:

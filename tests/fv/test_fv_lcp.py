@@ -126,3 +126,31 @@ def test_friction_rows_of_a_trace_converge_to_their_round_off_not_below():
     assert boxed.converged and 0 < np.sum(np.abs(boxed.x) == 20.0) < n
     cut = solve_box_qp(A, b, -bound, bound, grad_tol=1e-7, max_iterations=1)
     assert not cut.converged and cut.kkt_error > 1.0
+
+
+def test_a_long_friction_chain_gets_the_active_set_iterations_it_needs():
+    """A vertical u-chain (161 links) of the dry a = 2 column at 0.25 cm, donor rule, t = 0.065 s.
+
+    Its friction QP (saved from the run: operator, Cu*, bounds, the warm start) needs 59
+    active-set iterations; with the former fixed limit of 50 the run stopped there (KKT error
+    2e-6, even at Δt/64). The FV now allows one iteration per link of its longest chain.
+    """
+    from pathlib import Path
+
+    from femgran.fv.solver import FRICTION_ITERATIONS, FRICTION_TOL, friction_iterations
+
+    d = np.load(Path(__file__).parent / "data" / "friction_chain_0p25cm.npz")
+    A = Tridiagonal(d["diag"], d["sup"])
+    tol = FRICTION_TOL * 1e-3  # numerics.fv.tol_velocity = 1 mm/s
+    qp = dict(x0=d["x0"], grad_tol=tol)
+    short = solve_box_qp(A, d["b"], -d["bound"], d["bound"], max_iterations=FRICTION_ITERATIONS,
+                         **qp)
+    assert not short.converged and short.kkt_error > 1e-6
+    grid = Grid.for_channel(0.8, 0.4, 0.0025)
+    assert grid.ny + 1 == d["b"].size
+    res = solve_box_qp(A, d["b"], -d["bound"], d["bound"],
+                       max_iterations=friction_iterations(grid), **qp)
+    assert res.converged and res.iterations == 59
+    grad = A @ res.x + d["b"]
+    free = np.abs(res.x) < d["bound"] * (1 - 1e-12)
+    assert np.abs(grad[free]).max() <= tol
