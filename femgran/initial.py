@@ -21,7 +21,8 @@ the bed.
 - ``mixture`` (table 3.3, sets B): a homogeneous mixture with X1 = ``small_fraction`` packed at
   the Fedors–Landel mixture packing c*(d1/d2, X2 = 1 − X1) (eq. 2.50).
 - ``split_fraction`` F (a monodisperse scene run as two identical species, thesis §5.2.1):
-  species 0 holds F c and species 1 holds (1 − F) c everywhere.
+  species 0 holds F c and species 1 holds (1 − F) c everywhere; ``split_fractions`` (F0, …,
+  F(N−1)), summing to 1, runs it as N identical species, species α holding Fα c.
 """
 
 from __future__ import annotations
@@ -42,14 +43,17 @@ __all__ = ["effective_species", "bed_height", "initial_fractions", "percent_smal
 
 
 def effective_species(scene: Scene) -> tuple[Species, ...]:
-    """The solid species a solver simulates: the scene's, or two copies when split."""
-    if scene.initial.split_fraction is None:
+    """The solid species a solver simulates: the scene's, or one copy per share when split.
+
+    The copies are named after the species with a suffix -a, -b, … (-s1, -s2, … past 26).
+    """
+    split = scene.initial.split
+    if split is None:
         return scene.species
     sp = scene.species[0]
-    return (
-        dataclasses.replace(sp, name=f"{sp.name}-a"),
-        dataclasses.replace(sp, name=f"{sp.name}-b"),
-    )
+    tags = ([chr(ord("a") + k) for k in range(len(split))] if len(split) <= 26
+            else [f"s{k + 1}" for k in range(len(split))])
+    return tuple(dataclasses.replace(sp, name=f"{sp.name}-{t}") for t in tags)
 
 
 def bed_height(scene: Scene, x: np.ndarray) -> np.ndarray:
@@ -81,10 +85,9 @@ def initial_fractions(scene: Scene, x: np.ndarray, y: np.ndarray) -> list[np.nda
     c = scene.species[0].packing
     if ini.kind == "column":
         col = np.where(inside & (eta <= 1.0), ini.concentration * c, 0.0)
-        if ini.split_fraction is None:
+        if ini.split is None:
             return [col]
-        f = ini.split_fraction
-        return [f * col, (1.0 - f) * col]
+        return [f * col for f in ini.split]
     small, large = scene.species
     ratio = small.diameter / large.diameter
     if ini.kind == "layered":
@@ -122,7 +125,7 @@ def percent_small(scene: Scene, n: int = 400) -> float | None:
     column is 9/18/27/51/76 %), so the table reports the volume (equal densities: mass) share.
     None for a monodisperse scene.
     """
-    if len(scene.species) != 2 or scene.initial.split_fraction is not None:
+    if len(scene.species) != 2 or scene.initial.split is not None:
         return None
     s = (np.arange(n) + 0.5) / n
     x = scene.initial.x_start + s[None, :] * scene.x0

@@ -31,7 +31,7 @@ def active_terms(scene: Scene) -> list[Term]:
     ph = scene.physics
     fluid = scene.has_fluid
     moving_fluid = fluid and ph.fluid in ("laminar", "k-epsilon")
-    several = len(scene.species) > 1 or scene.initial.split_fraction is not None
+    several = len(scene.species) > 1 or scene.initial.split is not None
     return [
         Term("gravity", "ρα g", True),
         Term("packing pressure (switch)", "−∇pα, 2.19/2.28", True),

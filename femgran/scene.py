@@ -128,6 +128,19 @@ class Initial:
     split_fraction: float | None = rule(
         None, ge=0, le=1, doc="run one species as two identical ones, this fraction in the first"
     )
+    split_fractions: tuple[float, ...] = rule(
+        factory=tuple, doc="run one species as N identical ones with these shares (sum 1)"
+    )
+
+    @property
+    def split(self) -> tuple[float, ...] | None:
+        """The shares of the identical species a split scene runs, or None (not split).
+
+        ``split_fraction`` F stands for (F, 1 − F); ``split_fractions`` lists N shares.
+        """
+        if self.split_fraction is not None:
+            return (self.split_fraction, 1.0 - self.split_fraction)
+        return tuple(self.split_fractions) or None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -419,7 +432,7 @@ def _fmt_path(path: list[str | int]) -> str:
 def _resolve(scene: Scene, errors: list[str]) -> Scene:
     """Fill the derived defaults: x0 and h0 from the aspect-ratio rule, H = 2 h0."""
     ini = scene.initial
-    binary = len(scene.species) == 2 and ini.split_fraction is None
+    binary = len(scene.species) == 2 and ini.split is None
     a, x0, h0 = ini.aspect_ratio, ini.x0, ini.h0
     if a is not None and x0 is not None and h0 is not None:
         if not math.isclose(a, h0 / x0, rel_tol=1e-9):
@@ -502,6 +515,27 @@ def _check_consistency(s: Scene, errors: list[str]) -> None:
     if ini.split_fraction is not None and len(s.species) != 1:
         errors.append(
             f"initial.split_fraction: splits a monodisperse scene; it has {len(s.species)} species"
+        )
+    if ini.split_fractions:
+        shares = ini.split_fractions
+        if ini.split_fraction is not None:
+            errors.append("initial.split_fractions: give it or initial.split_fraction, not both")
+        if len(s.species) != 1:
+            errors.append(f"initial.split_fractions: splits a monodisperse scene; it has"
+                          f" {len(s.species)} species")
+        if len(shares) < 2:
+            errors.append(f"initial.split_fractions: needs at least two shares, got {list(shares)}")
+        bad = [i for i, f in enumerate(shares) if not 0.0 <= f <= 1.0]
+        for i in bad:
+            errors.append(f"initial.split_fractions[{i}]: must be in [0, 1], got {shares[i]}")
+        if not bad and not math.isclose(sum(shares), 1.0, rel_tol=0.0, abs_tol=1e-9):
+            errors.append("initial.split_fractions: the shares must sum to 1, got"
+                          f" {sum(shares):.12g}")
+    if ini.kind == "column" and len(s.species) != 1:
+        errors.append(
+            f"initial.kind: 'column' holds one species, got {len(s.species)}; binary mixtures"
+            " start 'layered' or 'mixture', and initial.split_fractions runs one species as"
+            " several identical ones"
         )
     if s.geometry.mesh != "unstructured" and s.geometry.refine != 1.0:
         errors.append(

@@ -50,6 +50,21 @@ def test_split_species_give_the_monodisperse_front_and_pressure(mono_run, fracti
     assert res.summary["mass_drift_rel"] < 1e-13
 
 
+def test_three_identical_species_give_the_monodisperse_front_and_pressure(mono_run):
+    """General N: the column run as three identical species (shares 0.2, 0.3, 0.5), to 0.15 s."""
+    res = run(scenes.get("set1", DRY + ["time.t_end=0.15",
+                                        "initial.split_fractions=[0.2, 0.3, 0.5]"]), backend="fem")
+    assert res.status == "completed"
+    assert [sp["name"][-2:] for sp in res.summary["species"]] == ["-a", "-b", "-c"]
+    m, s = mono_run.series, res.series
+    n = s["t"].size
+    assert np.array_equal(m["t"][:n], s["t"])
+    # measured to 0.3 s: front 3.1e-7 m, corner pressure 8.1e-7 of its largest value
+    assert np.abs(s["x_front"] - m["x_front"][:n]).max() < 1e-5
+    assert np.abs(s["p_corner"] - m["p_corner"][:n]).max() < 1e-5 * m["p_corner"].max()
+    assert res.summary["mass_drift_rel"] < 1e-13
+
+
 def test_split_species_move_with_the_same_velocity():
     mono = FEMSolver(scenes.get("set1", DRY))
     sol = FEMSolver(scenes.get("set1", DRY + ["initial.split_fraction=0.25"]))

@@ -40,6 +40,21 @@ def test_split_species_give_the_monodisperse_front_and_pressure(mono_run, fracti
     assert res.summary["mass_drift_rel"] < 1e-13
 
 
+def test_three_identical_species_give_the_monodisperse_front_and_pressure(mono_run):
+    """General N: the column run as three identical species (shares 0.2, 0.3, 0.5), to 0.15 s."""
+    res = run(scenes.get("set1", DRY + ["time.t_end=0.15",
+                                        "initial.split_fractions=[0.2, 0.3, 0.5]"]), backend="fv")
+    assert res.status == "completed"
+    assert [sp["name"][-2:] for sp in res.summary["species"]] == ["-a", "-b", "-c"]
+    m, s = mono_run.series, res.series
+    n = s["t"].size
+    assert np.array_equal(m["t"][:n], s["t"])
+    # measured to 0.3 s: 3.2e-7 m and 6.2e-6 (relative), the two-species split's tolerances
+    assert np.abs(s["x_front"] - m["x_front"][:n]).max() < 1e-5
+    assert np.abs(s["p_corner"] - m["p_corner"][:n]).max() < 1e-4 * m["p_corner"].max()
+    assert res.summary["mass_drift_rel"] < 1e-13
+
+
 def test_split_species_move_with_the_same_velocity():
     sol = FVSolver(scenes.get("set1", DRY + ["initial.split_fraction=0.25"]))
     assert isinstance(sol, FVMixture)

@@ -120,6 +120,22 @@ def test_sloped_bed_and_the_column_follows_it():
         assert c[y < b].sum() == 0 and c[np.searchsorted(y, b + 0.01)] == C
 
 
+def test_split_fractions_run_one_species_as_n_identical_ones():
+    mono = scenes.get("set1")
+    s = scenes.get("set1", ["initial.split_fractions=[0.2, 0.3, 0.5]"])
+    assert s.initial.split == (0.2, 0.3, 0.5)
+    assert scenes.get("set1", ["initial.split_fraction=0.3"]).initial.split == (0.3, 0.7)
+    assert mono.initial.split is None
+    assert [sp.name for sp in effective_species(s)] == [
+        "beads-3mm-a", "beads-3mm-b", "beads-3mm-c"]
+    x, y, _ = sample_box(s, 5e-3, margin=0.05)
+    (ref,) = initial_fractions(mono, x, y)
+    parts = initial_fractions(s, x, y)
+    assert len(parts) == 3
+    for share, part in zip((0.2, 0.3, 0.5), parts):
+        np.testing.assert_array_equal(part, share * ref)
+
+
 def test_split_fraction_two_identical_species_sum_to_the_monodisperse_field():
     mono = scenes.get("set1")
     s = scenes.get("set1", ["initial.split_fraction=0.3"])

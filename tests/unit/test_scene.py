@@ -159,6 +159,28 @@ def test_binary_order_and_split_rules():
     assert any("species: names must be unique" in e for e in errors_of(same))
     errs = errors_of(two, ["initial.split_fraction=0.5", "species[0].diameter=0.0002"])
     assert any("initial.split_fraction: splits a monodisperse scene" in e for e in errs)
+    errs = errors_of(two, ["initial.split_fractions=[0.5, 0.5]", "species[0].diameter=0.0002"])
+    assert any("initial.split_fractions: splits a monodisperse scene; it has 2" in e for e in errs)
+    # a column holds one species: two listed (without a split) are refused before any solve
+    column = {**two, "species": [{"name": "a", "diameter": 0.003},
+                                 {"name": "b", "diameter": 0.003}],
+              "initial": {"aspect_ratio": 3.0, "kind": "column"}}
+    assert any("initial.kind: 'column' holds one species, got 2" in e for e in errors_of(column))
+
+
+@pytest.mark.parametrize(
+    "shares, message",
+    [
+        ("[0.5]", "initial.split_fractions: needs at least two shares, got [0.5]"),
+        ("[0.2, 0.3, 0.6]", "initial.split_fractions: the shares must sum to 1, got 1.1"),
+        ("[1.5, -0.5]", "initial.split_fractions[0]: must be in [0, 1], got 1.5"),
+    ],
+)
+def test_split_fractions_name_what_is_wrong(shares, message):
+    errs = errors_of(overrides=[f"initial.split_fractions={shares}"])
+    assert any(message in e for e in errs), errs
+    both = errors_of(overrides=["initial.split_fractions=[0.5, 0.5]", "initial.split_fraction=0.5"])
+    assert any("give it or initial.split_fraction, not both" in e for e in both), both
 
 
 def test_override_parsing_and_list_index():
