@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
+from femgran.closures.kinetic import COLLISIONAL_RATES
 from femgran.schema import SceneError, build, rule, to_dict
 
 __all__ = [
@@ -172,6 +173,10 @@ class Physics:
     rheology: str = rule("coulomb", choices=RHEOLOGIES, doc="constant friction or μ(I)")
     mu_i: MuI = rule(factory=MuI, doc="μ(I) parameters")
     collisions: bool = rule(False, doc="kinetic-theory collisional stress (2.21–2.24)")
+    collisional_rate: str = rule(
+        "thesis", choices=COLLISIONAL_RATES,
+        doc="shear rate of T = (d γ̇)²: the thesis's invariant or its deviatoric part"
+    )
     sieving_sigma: float = rule(1.4, ge=0, le=100, doc="kinetic sieving σ (2.53)")
     gravity: float = rule(9.81, gt=0, le=100, unit="m/s^2", doc="gravitational acceleration g")
 

@@ -20,6 +20,7 @@ from femgran.closures.drag import (
     voidage_function,
 )
 from femgran.closures.kinetic import (
+    COLLISIONAL_RATES,
     DENSE_PACKING,
     LUN_DELTA,
     PRESSURE_FLOOR,
@@ -27,8 +28,10 @@ from femgran.closures.kinetic import (
     collisional_number,
     collisional_pressure,
     collisional_pressure_factor,
+    collisional_shear_rate,
     collisional_viscosity,
     collisional_viscosity_factor,
+    deviatoric_shear_rate,
     granular_temperature,
     inertial_number,
     mu_of_i,
@@ -125,6 +128,9 @@ __all__ = [
     "collisional_viscosity_factor",
     "shear_rate_tensor",
     "shear_rate",
+    "deviatoric_shear_rate",
+    "collisional_shear_rate",
+    "COLLISIONAL_RATES",
     "granular_temperature",
     "collisional_pressure",
     "collisional_number",

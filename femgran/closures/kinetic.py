@@ -30,6 +30,9 @@ __all__ = [
     "collisional_viscosity_factor",
     "shear_rate_tensor",
     "shear_rate",
+    "deviatoric_shear_rate",
+    "collisional_shear_rate",
+    "COLLISIONAL_RATES",
     "granular_temperature",
     "collisional_pressure",
     "collisional_viscosity",
@@ -172,6 +175,52 @@ def shear_rate(grad_u: Any, xp: XP = NP) -> Any:
                 tensor_component(rate, i, j, xp) * tensor_component(rate, j, i, xp)
             )
     return xp.sqrt(0.5 * xp.abs(trace**2 - double_contraction))
+
+
+def deviatoric_shear_rate(grad_u: Any, xp: XP = NP) -> Any:
+    """Shear rate of the deviatoric part: γ̇_d = √(½ γ̇'_ij γ̇'_ij), γ̇' = γ̇ − (γ̇_kk/d) δ.
+
+    Equal to :func:`shear_rate` in simple shear (|∂u_x/∂y|); zero in an isotropic expansion
+    u = a x, where the thesis's invariant gives 2a; a in a uniaxial one (∂v/∂y = a), where the
+    thesis's gives 0. ``physics.collisional_rate = "deviatoric"`` takes the granular temperature
+    from it instead (README, rung 10: the thesis's invariant makes the unconfined expansion of a
+    dense layer feed its own collisional pressure).
+
+    Args:
+        grad_u: velocity gradient ∂u_i/∂x_j (1/s): NumPy (..., d, d) or a UFL tensor.
+        xp: array language, NP or UFL.
+
+    Returns:
+        γ̇_d (1/s), ≥ 0; shape (...) for NumPy.
+    """
+    dim = dimension(grad_u, xp)
+    rate = shear_rate_tensor(grad_u, xp)
+    trace: Any = 0.0
+    for i in range(dim):
+        trace = trace + tensor_component(rate, i, i, xp)
+    total: Any = 0.0
+    for i in range(dim):
+        for j in range(dim):
+            dev = tensor_component(rate, i, j, xp) - (trace / dim if i == j else 0.0)
+            total = total + dev * dev
+    return xp.sqrt(0.5 * total)
+
+
+#: The shear rates the collisional temperature T = (d γ̇)² may take (``physics.collisional_rate``).
+COLLISIONAL_RATES = ("thesis", "deviatoric")
+
+
+def collisional_shear_rate(grad_u: Any, kind: str = "thesis", xp: XP = NP) -> Any:
+    """The shear rate of the collisional closure, by ``kind`` (:data:`COLLISIONAL_RATES`).
+
+    ``"thesis"``: :func:`shear_rate` (the text below eq. 2.24); ``"deviatoric"``:
+    :func:`deviatoric_shear_rate`.
+    """
+    if kind == "thesis":
+        return shear_rate(grad_u, xp)
+    if kind == "deviatoric":
+        return deviatoric_shear_rate(grad_u, xp)
+    raise ValueError(f"physics.collisional_rate: must be one of {COLLISIONAL_RATES}, got {kind!r}")
 
 
 def granular_temperature(shear_rate: Any, diameter: Any, xp: XP = NP) -> Any:

@@ -30,9 +30,9 @@ from dolfinx import fem
 from femgran.closures.kinetic import (
     collisional_number,
     collisional_pressure,
+    collisional_shear_rate,
     collisional_viscosity,
     granular_temperature,
-    shear_rate,
 )
 from femgran.fem.fluid import CellGradient, StaggeredViscosity
 from femgran.fv.solver import EMPTY
@@ -56,6 +56,7 @@ class CollisionalStress:
         sp = s.scene.species[0]
         self.s = s
         self.diameter, self.restitution = sp.diameter, sp.restitution
+        self.rate_kind = s.scene.physics.collisional_rate
         self.viscosity = StaggeredViscosity(s, s.u)
         self.gradient = CellGradient(s, s.u)
         self.pressure = fem.Function(s.Q, name="p_collisional")
@@ -71,7 +72,7 @@ class CollisionalStress:
         s = self.s
         nq = s._nq
         c = s.c.x.array[:nq]
-        rate = shear_rate(self.gradient())[:nq]
+        rate = collisional_shear_rate(self.gradient(), self.rate_kind)[:nq]
         theta = collisional_number(c, rate, self.diameter, self.restitution, dt,
                                    s.vol.x.array[:nq])
         return s._max(np.where(c > EMPTY * s.c_star, theta, 0.0))
@@ -85,7 +86,8 @@ class CollisionalStress:
         """
         s = self.s
         c = s.c.x.array
-        temp = granular_temperature(shear_rate(self.gradient()), self.diameter)
+        temp = granular_temperature(collisional_shear_rate(self.gradient(), self.rate_kind),
+                                    self.diameter)
         has = c > EMPTY * s.c_star
         mu = np.where(has, collisional_viscosity(c, temp, self.diameter, s.gamma,
                                                  self.restitution), 0.0)

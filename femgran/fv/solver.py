@@ -457,10 +457,11 @@ class FVSolver(Stateful):
         """
         if not self.scene.physics.collisions:
             return 0.0
-        from femgran.closures.kinetic import collisional_number, shear_rate
+        from femgran.closures.kinetic import collisional_number, collisional_shear_rate
 
         sp_ = self.scene.species[0]
-        rate = shear_rate(self.grid.cell_gradient(self.u, self.v))
+        rate = collisional_shear_rate(self.grid.cell_gradient(self.u, self.v),
+                                      self.scene.physics.collisional_rate)
         theta = collisional_number(self.c, rate, sp_.diameter, sp_.restitution, dt,
                                    self.grid.cell_volume)
         return float(np.max(np.where(self.c > EMPTY * self.c_star, theta, 0.0)))
@@ -674,16 +675,17 @@ class FVSolver(Stateful):
         """
         from femgran.closures.kinetic import (
             collisional_pressure,
+            collisional_shear_rate,
             collisional_viscosity,
             granular_temperature,
-            shear_rate,
         )
 
         gr = self.grid
         sp_ = self.scene.species[0]
         u, v = self.u, self.v
         grad = gr.cell_gradient(u, v)
-        temp = granular_temperature(shear_rate(grad), sp_.diameter)
+        temp = granular_temperature(
+            collisional_shear_rate(grad, self.scene.physics.collisional_rate), sp_.diameter)
         has = c > EMPTY * self.c_star
         mu = np.where(has, collisional_viscosity(c, temp, sp_.diameter, sp_.density,
                                                  sp_.restitution), 0.0)

@@ -254,3 +254,27 @@ def test_two_ranks_give_the_serial_answer_with_collisions(tmp_path):
             for key, value in a.items():
                 assert b[key] == pytest.approx(value, rel=1e-8, abs=1e-12), (name, key, a["t"])
         assert serial[name][-1]["mu_max"] > 0.1  # the collisional viscosity is at work
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rate, runout", [
+    pytest.param("thesis", None, marks=pytest.mark.xfail(
+        strict=True, reason="a burst of the resting deposit stops the run at 0.695 s (energy"
+        " check), with the donor rule too: the thesis's shear rate counts the expansion of the"
+        " dense layer into its own collisional pressure (README, rung 10)")),
+    ("deviatoric", 4.78)])
+def test_collapse_with_collisional_stress_on_half_centimetre_cells_runs_through(rate, runout):
+    """Dry a = 2 column with the collisional stress at 0.5 cm, Δt = 1 ms, donor rule, to 1 s
+    (the FV's `tests/fv/test_fv_convergence.py`): measured, the thesis's shear rate bursts at
+    0.695 s (the packed rule at 0.652 s); the deviatoric one completes, runout 4.78 x0."""
+    from femgran.run import run
+
+    s = scenes.get("set1", ["physics.fluid=none", "physics.collisions=true",
+                            f"physics.collisional_rate={rate}", "initial.aspect_ratio=2",
+                            "initial.x0=0.1", "geometry.length=0.8", "numerics.fem.dt=0.001",
+                            "numerics.fem.h=0.005", "time.t_end=1.0", "numerics.fem.inflow=donor",
+                            "output.paraview=false", "output.png=false"])
+    res = run(s, backend="fem")
+    assert res.status == "completed", res.summary["message"]
+    assert res.summary["mass_drift_rel"] < 1e-12
+    assert res.summary["runout"] == pytest.approx(runout, abs=0.05)

@@ -46,21 +46,25 @@ def test_front_curve_converges_as_the_time_step_is_halved():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("inflow", [
-    pytest.param("packed", marks=pytest.mark.xfail(
+@pytest.mark.parametrize("inflow, rate, runout", [
+    pytest.param("packed", "thesis", None, marks=pytest.mark.xfail(
         strict=True, reason="a burst of the resting deposit stops the run at 0.646 s (energy"
-        " check): the packed rule's inflow weight on a dilute rain drives the explicit"
-        " collisional pressure (README, rung 10)")),
-    "donor"])
-def test_collapse_with_collisional_stress_on_half_centimetre_cells_runs_through(inflow):
+        " check): the packed rule's inflow weight on a dilute rain sets off the explicit"
+        " collisional pressure of the thesis's shear rate (README, rung 10)")),
+    ("donor", "thesis", 4.68),
+    ("packed", "deviatoric", 4.86)])
+def test_collapse_with_collisional_stress_on_half_centimetre_cells_runs_through(inflow, rate,
+                                                                                runout):
     """Dry a = 2 column with the collisional stress at 0.5 cm, Δt = 1 ms, to 1 s: completes with
-    the donor rule (runout 4.68 x0, measured), bursts with the packed rule."""
+    the donor rule (runout 4.68 x0, measured) or with the deviatoric shear rate in the
+    temperature (4.86 x0), bursts with the packed rule and the thesis's shear rate."""
     s = scenes.get("set1", ["physics.fluid=none", "physics.collisions=true",
-                            "initial.aspect_ratio=2", "initial.x0=0.1", "geometry.length=0.8",
-                            "numerics.fv.dt=0.001", "numerics.fv.dx=0.005", "time.t_end=1.0",
+                            f"physics.collisional_rate={rate}", "initial.aspect_ratio=2",
+                            "initial.x0=0.1", "geometry.length=0.8", "numerics.fv.dt=0.001",
+                            "numerics.fv.dx=0.005", "time.t_end=1.0",
                             f"numerics.fv.inflow={inflow}", "output.paraview=false",
                             "output.png=false"])
     res = run(s, backend="fv")
     assert res.status == "completed", res.summary["message"]
     assert res.summary["mass_drift_rel"] < 1e-12
-    assert res.summary["runout"] == pytest.approx(4.68, abs=0.05)
+    assert res.summary["runout"] == pytest.approx(runout, abs=0.05)

@@ -292,6 +292,26 @@ def test_shear_rate_of_elementary_flows():
     assert kinetic.shear_rate(shear_3d) == pytest.approx(s)
 
 
+def test_deviatoric_shear_rate_drops_the_volumetric_part():
+    s, a = 2.5, 0.7
+    simple_shear = np.array([[0.0, s], [0.0, 0.0]])
+    expansion = np.array([[a, 0.0], [0.0, a]])
+    uniaxial = np.array([[0.0, 0.0], [0.0, a]])  # ∂v/∂y = a
+    dev = kinetic.deviatoric_shear_rate
+    assert dev(simple_shear) == pytest.approx(s)  # = the thesis's invariant in simple shear
+    assert dev(expansion) == pytest.approx(0.0, abs=1e-15)  # the thesis's: 2a
+    assert kinetic.shear_rate(uniaxial) == pytest.approx(0.0, abs=1e-15)
+    assert dev(uniaxial) == pytest.approx(a)
+    rng = np.random.default_rng(1)
+    grads = rng.normal(size=(6, 2, 2))
+    np.testing.assert_array_equal(kinetic.collisional_shear_rate(grads, "thesis"),
+                                  kinetic.shear_rate(grads))
+    np.testing.assert_array_equal(kinetic.collisional_shear_rate(grads, "deviatoric"),
+                                  dev(grads))
+    with pytest.raises(ValueError, match="physics.collisional_rate"):
+        kinetic.collisional_shear_rate(grads, "volumetric")
+
+
 def test_shear_rate_on_a_field_of_points():
     rng = np.random.default_rng(0)
     grads = rng.normal(size=(4, 5, 2, 2))

@@ -108,6 +108,7 @@ def closure_table(xp, f, diameter):
         "large_packed_007": xp.where(packing.large_packed(c1, c2, 0.067, xp=xp), one, zero),
         "g": kinetic.radial_distribution(c, xp=xp),
         "shear_rate": rate,
+        "shear_rate_dev": kinetic.collisional_shear_rate(f["grad_u"], "deviatoric", xp=xp),
         "p_c": kinetic.collisional_pressure(c, temperature, 2500.0, 0.95, xp=xp),
         "mu_c": kinetic.collisional_viscosity(c, temperature, diameter, 2500.0, 0.95, xp=xp),
         "I": inertial,
