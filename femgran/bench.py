@@ -97,8 +97,8 @@ OUTCOMES = {
 
 CSV_COLUMNS = (
     "campaign", "run", "method", "backend", "element", "coulomb", "rheology", "friction",
-    "sign_width", "viscosity_floor", "max_halvings", "h", "dt", "ranks", "status", "outcome",
-    "message", "fail_step", "fail_time", "cells", "dofs", "steps", "substeps", "t_end",
+    "inflow", "sign_width", "viscosity_floor", "max_halvings", "h", "dt", "ranks", "status",
+    "outcome", "message", "fail_step", "fail_time", "cells", "dofs", "steps", "substeps", "t_end",
     "wall_time_s", "process_wall_s", "ms_per_step",
     *(f"ms_{p}" for p in PHASES), "ms_other", "setup_and_io_s",
     "iterations_mean", "lcp_iterations_mean", "friction_iterations_mean", "steps_not_converged",
@@ -132,7 +132,13 @@ METHODS: tuple[Method, ...] = (
     Method("fv projection", "fv", ("numerics.fv.friction=projection",)),
     Method("fv regularised", "fv", ("numerics.fv.friction=regularised",),
            "numerics.fv.sign_width"),
+    # the donor inflow rule (numerics.fv.inflow / numerics.fem.inflow): a packed cell weighs an
+    # emptier donor's inflow at c_up/c* and faces that carry nothing are held
+    Method("fv projection donor", "fv", ("numerics.fv.friction=projection",
+                                         "numerics.fv.inflow=donor")),
     Method("fem rt0-dg0 thesis projection", "fem", ("numerics.fem.friction=projection",)),
+    Method("fem rt0-dg0 thesis projection donor", "fem", ("numerics.fem.friction=projection",
+                                                          "numerics.fem.inflow=donor")),
     Method("fem rt0-dg0 tensor regularised", "fem",
            ("physics.coulomb=tensor", "numerics.fem.friction=regularised"),
            "numerics.fem.sign_width"),
@@ -689,11 +695,12 @@ def _spec_name(sp: dict) -> str:
 def _options(overrides: list[str]) -> dict[str, Any]:
     """Element, Coulomb form, rheology, friction and widths as given by the last overrides."""
     out = {"element": "", "coulomb": "thesis", "rheology": "coulomb", "friction": "projection",
-           "sign_width": "", "viscosity_floor": "", "max_halvings": ""}
+           "inflow": "packed", "sign_width": "", "viscosity_floor": "", "max_halvings": ""}
     keys = {
         "numerics.fem.element": "element", "physics.coulomb": "coulomb",
         "physics.rheology": "rheology", "numerics.fv.friction": "friction",
-        "numerics.fem.friction": "friction", "numerics.fv.sign_width": "sign_width",
+        "numerics.fem.friction": "friction", "numerics.fv.inflow": "inflow",
+        "numerics.fem.inflow": "inflow", "numerics.fv.sign_width": "sign_width",
         "numerics.fem.sign_width": "sign_width", "numerics.fem.viscosity_floor":
         "viscosity_floor", "numerics.fv.max_halvings": "max_halvings",
         "numerics.fem.max_halvings": "max_halvings",
