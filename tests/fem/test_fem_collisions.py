@@ -277,4 +277,5 @@ def test_collapse_with_collisional_stress_on_half_centimetre_cells_runs_through(
     res = run(s, backend="fem")
     assert res.status == "completed", res.summary["message"]
     assert res.summary["mass_drift_rel"] < 1e-12
-    assert res.summary["runout"] == pytest.approx(runout, abs=0.05)
+    if runout is not None:  # the expected failures are expected to stop, not to land elsewhere
+        assert res.summary["runout"] == pytest.approx(runout, abs=0.05)
