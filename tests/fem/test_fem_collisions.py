@@ -239,12 +239,14 @@ SCRIPT = textwrap.dedent(
 @pytest.mark.mpi
 def test_two_ranks_give_the_serial_answer_with_collisions(tmp_path):
     """Dry and k–ε air with collisions and friction, 40 steps each (0.1 s), in air also with
-    the donor inflow rule (its held facets, ``tests/fem/test_fem_inflow.py``): masses, front,
+    the donor inflow rule (its held facets, ``tests/fem/test_fem_inflow.py``), dry also with the
+    deviatoric collisional shear rate (``physics.collisional_rate``): masses, front,
     energy, corner pressure and the largest μ_c to 1e-8 relative on 2 ranks."""
     if not MPIEXEC.exists():
         pytest.skip(f"no mpiexec beside {sys.executable}")
     cases = {"dry": (DRY, 40), "k-epsilon": (KEPS, 40),
-             "k-epsilon-donor": (KEPS + ["numerics.fem.inflow=donor"], 40)}
+             "k-epsilon-donor": (KEPS + ["numerics.fem.inflow=donor"], 40),
+             "dry-deviatoric": (DRY + ["physics.collisional_rate=deviatoric"], 40)}
     source = SCRIPT.format(cases=cases)
     serial = run_on_ranks(tmp_path, source, "collisions_on_ranks.py", 1)
     parallel = run_on_ranks(tmp_path, source, "collisions_on_ranks.py", 2)
@@ -254,6 +256,7 @@ def test_two_ranks_give_the_serial_answer_with_collisions(tmp_path):
             for key, value in a.items():
                 assert b[key] == pytest.approx(value, rel=1e-8, abs=1e-12), (name, key, a["t"])
         assert serial[name][-1]["mu_max"] > 0.1  # the collisional viscosity is at work
+    assert serial["dry-deviatoric"][-1]["mu_max"] != serial["dry"][-1]["mu_max"]  # the option is on
 
 
 @pytest.mark.slow
