@@ -150,7 +150,7 @@ def test_a_long_friction_chain_gets_the_active_set_iterations_it_needs():
     assert grid.ny + 1 == d["b"].size
     res = solve_box_qp(A, d["b"], -d["bound"], d["bound"],
                        max_iterations=friction_iterations(grid), **qp)
-    assert res.converged and res.iterations == 59
+    assert res.converged and res.iterations > FRICTION_ITERATIONS  # measured: 59
     grad = A @ res.x + d["b"]
     free = np.abs(res.x) < d["bound"] * (1 - 1e-12)
     assert np.abs(grad[free]).max() <= tol
