@@ -34,32 +34,24 @@ def mono_run():
     return run(scenes.get("set1", DRY + ["time.t_end=0.3"]), backend="fem")
 
 
-@pytest.mark.parametrize("fraction", [0.0, 0.25, 0.5])
-def test_split_species_give_the_monodisperse_front_and_pressure(mono_run, fraction):
-    res = run(scenes.get("set1", DRY + ["time.t_end=0.3", f"initial.split_fraction={fraction}"]),
-              backend="fem")
-    assert res.status == "completed"
-    assert res.summary["species"][0]["name"].endswith("-a")
-    m, s = mono_run.series, res.series
-    assert np.array_equal(m["t"], s["t"])
-    # measured at t <= 0.3 s (F = 0, 0.25, 0.5): front 6.5e-8, 1.7e-7, 8.3e-8 m; corner
-    # pressure 6.1e-7, 7.1e-7, 6.4e-7 of its largest value: the step (xi) iterations stop at
-    # 1 mm/s and the friction VIs at 1e-7 m/s on slightly different iterates
-    assert np.abs(s["x_front"] - m["x_front"]).max() < 1e-5
-    assert np.abs(s["p_corner"] - m["p_corner"]).max() < 1e-5 * m["p_corner"].max()
-    assert res.summary["mass_drift_rel"] < 1e-13
+#: (override, t_end, species suffixes): two identical species in three proportions, and
+#: general N: three identical species (shares 0.2, 0.3, 0.5), checked to 0.15 s
+SPLITS = [(f"initial.split_fraction={f}", 0.3, ["-a", "-b"]) for f in (0.0, 0.25, 0.5)] + [
+    ("initial.split_fractions=[0.2, 0.3, 0.5]", 0.15, ["-a", "-b", "-c"])]
 
 
-def test_three_identical_species_give_the_monodisperse_front_and_pressure(mono_run):
-    """General N: the column run as three identical species (shares 0.2, 0.3, 0.5), to 0.15 s."""
-    res = run(scenes.get("set1", DRY + ["time.t_end=0.15",
-                                        "initial.split_fractions=[0.2, 0.3, 0.5]"]), backend="fem")
+@pytest.mark.parametrize("split, t_end, suffixes", SPLITS, ids=["0.0", "0.25", "0.5", "three"])
+def test_split_species_give_the_monodisperse_front_and_pressure(mono_run, split, t_end, suffixes):
+    res = run(scenes.get("set1", DRY + [f"time.t_end={t_end}", split]), backend="fem")
     assert res.status == "completed"
-    assert [sp["name"][-2:] for sp in res.summary["species"]] == ["-a", "-b", "-c"]
+    assert [sp["name"][-2:] for sp in res.summary["species"]] == suffixes
     m, s = mono_run.series, res.series
     n = s["t"].size
-    assert np.array_equal(m["t"][:n], s["t"])
-    # measured to 0.3 s: front 3.1e-7 m, corner pressure 8.1e-7 of its largest value
+    assert np.array_equal(m["t"][:n], s["t"]) and s["t"][-1] == pytest.approx(t_end)
+    # measured at t <= 0.3 s (F = 0, 0.25, 0.5): front 6.5e-8, 1.7e-7, 8.3e-8 m; corner
+    # pressure 6.1e-7, 7.1e-7, 6.4e-7 of its largest value: the step (xi) iterations stop at
+    # 1 mm/s and the friction VIs at 1e-7 m/s on slightly different iterates; three species
+    # to 0.3 s: front 3.1e-7 m, corner pressure 8.1e-7
     assert np.abs(s["x_front"] - m["x_front"][:n]).max() < 1e-5
     assert np.abs(s["p_corner"] - m["p_corner"][:n]).max() < 1e-5 * m["p_corner"].max()
     assert res.summary["mass_drift_rel"] < 1e-13

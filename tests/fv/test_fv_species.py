@@ -26,30 +26,23 @@ def mono_run():
     return run(scenes.get("set1", DRY + ["time.t_end=0.3"]), backend="fv")
 
 
-@pytest.mark.parametrize("fraction", [0.0, 0.25, 0.5])
-def test_split_species_give_the_monodisperse_front_and_pressure(mono_run, fraction):
-    res = run(scenes.get("set1", DRY + ["time.t_end=0.3", f"initial.split_fraction={fraction}"]),
-              backend="fv")
-    assert res.status == "completed"
-    m, s = mono_run.series, res.series
-    assert np.array_equal(m["t"], s["t"])
-    # measured 1.9e-7 m and 5.6e-7 (relative) at t <= 0.3 s: the SIMPLE and friction solves
-    # stop at their tolerances (1 mm/s, 1e-7 m/s) on slightly different iterates
-    assert np.abs(s["x_front"] - m["x_front"]).max() < 1e-5
-    assert np.abs(s["p_corner"] - m["p_corner"]).max() < 1e-4 * m["p_corner"].max()
-    assert res.summary["mass_drift_rel"] < 1e-13
+#: (override, t_end, species suffixes): two identical species in three proportions, and
+#: general N: three identical species (shares 0.2, 0.3, 0.5), checked to 0.15 s
+SPLITS = [(f"initial.split_fraction={f}", 0.3, ["-a", "-b"]) for f in (0.0, 0.25, 0.5)] + [
+    ("initial.split_fractions=[0.2, 0.3, 0.5]", 0.15, ["-a", "-b", "-c"])]
 
 
-def test_three_identical_species_give_the_monodisperse_front_and_pressure(mono_run):
-    """General N: the column run as three identical species (shares 0.2, 0.3, 0.5), to 0.15 s."""
-    res = run(scenes.get("set1", DRY + ["time.t_end=0.15",
-                                        "initial.split_fractions=[0.2, 0.3, 0.5]"]), backend="fv")
+@pytest.mark.parametrize("split, t_end, suffixes", SPLITS, ids=["0.0", "0.25", "0.5", "three"])
+def test_split_species_give_the_monodisperse_front_and_pressure(mono_run, split, t_end, suffixes):
+    res = run(scenes.get("set1", DRY + [f"time.t_end={t_end}", split]), backend="fv")
     assert res.status == "completed"
-    assert [sp["name"][-2:] for sp in res.summary["species"]] == ["-a", "-b", "-c"]
+    assert [sp["name"][-2:] for sp in res.summary["species"]] == suffixes
     m, s = mono_run.series, res.series
     n = s["t"].size
-    assert np.array_equal(m["t"][:n], s["t"])
-    # measured to 0.3 s: 3.2e-7 m and 6.2e-6 (relative), the two-species split's tolerances
+    assert np.array_equal(m["t"][:n], s["t"]) and s["t"][-1] == pytest.approx(t_end)
+    # measured 1.9e-7 m and 5.6e-7 (relative) at t <= 0.3 s: the SIMPLE and friction solves
+    # stop at their tolerances (1 mm/s, 1e-7 m/s) on slightly different iterates; three
+    # species to 0.3 s: 3.2e-7 m and 6.2e-6
     assert np.abs(s["x_front"] - m["x_front"][:n]).max() < 1e-5
     assert np.abs(s["p_corner"] - m["p_corner"][:n]).max() < 1e-4 * m["p_corner"].max()
     assert res.summary["mass_drift_rel"] < 1e-13
