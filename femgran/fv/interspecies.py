@@ -90,7 +90,8 @@ class JointResult:
 
 
 def joint_friction(links, minv, solid, vel, own_bounds, pairs, x0=None, cache=None,
-                   grad_tol=1e-7, sweep_tol=SWEEP_TOL, max_sweeps=MAX_SWEEPS):
+                   grad_tol=1e-7, sweep_tol=SWEEP_TOL, max_sweeps=MAX_SWEEPS,
+                   max_iterations=50):
     """Solve the friction QP of all species of one velocity component.
 
     The own impulses of all species are one QP (coupled through M⁻¹ in a fluid); every pair's
@@ -116,6 +117,8 @@ def joint_friction(links, minv, solid, vel, own_bounds, pairs, x0=None, cache=No
         grad_tol: tolerance of every sub-QP on the link velocities (m/s).
         sweep_tol: largest velocity change of a Gauss–Seidel sweep at which it stops (m/s).
         max_sweeps: limit of the sweeps.
+        max_iterations: active-set iterations allowed to every sub-QP
+            (:func:`femgran.fv.solver.friction_iterations` of the grid).
 
     Returns:
         (velocity change of every constituent, K arrays of n_dofs; a :class:`JointResult`).
@@ -142,13 +145,14 @@ def joint_friction(links, minv, solid, vel, own_bounds, pairs, x0=None, cache=No
     def own_qp(rhs, x_start):
         if coupled:
             return solve_box_qp(A, rhs, -bound, bound, x0=x_start, grad_tol=grad_tol,
-                                cache=cache)
+                                cache=cache, max_iterations=max_iterations)
         x = np.empty(n * m)
         its, ok, e = 0, True, 0.0
         for a in range(n):
             sl = slice(a * m, (a + 1) * m)
             r = solve_box_qp(own_ops[a], rhs[sl], -bound[sl], bound[sl],
-                             x0=None if x_start is None else x_start[sl], grad_tol=grad_tol)
+                             x0=None if x_start is None else x_start[sl], grad_tol=grad_tol,
+                             max_iterations=max_iterations)
             x[sl] = r.x
             its, ok, e = its + r.iterations, ok and r.converged, max(e, r.kkt_error)
         return JointResult(x, its, ok, e, 0)
@@ -189,7 +193,8 @@ def joint_friction(links, minv, solid, vel, own_bounds, pairs, x0=None, cache=No
         for p_i, ((a, b, bd), op) in enumerate(zip(pairs, pair_ops)):
             mus[p_i] = np.zeros(m)
             cur = velocities([o + q for o, q in zip(own_imp, pair_impulses())])
-            r = solve_box_qp(op, C @ (cur[b] - cur[a]), -bd, bd, x0=None, grad_tol=grad_tol)
+            r = solve_box_qp(op, C @ (cur[b] - cur[a]), -bd, bd, x0=None, grad_tol=grad_tol,
+                             max_iterations=max_iterations)
             iterations += r.iterations
             converged &= r.converged
             err = max(err, r.kkt_error)

@@ -80,9 +80,10 @@ COLLISIONAL_LIMIT = 1.0
 #: accuracy to about 1e-8 m/s), and the relative change of a packed cell's volume per step.
 FRICTION_TOL = 1.0e-4
 PACKING_TOL = 1.0e-10
-#: Active-set iterations allowed to a friction projection: this many, or one per link of the
-#: longest chain when that is more. The primal–dual active-set method settles in finitely
-#: many iterations on these tridiagonal M-matrices, but more of them on longer chains: at
+#: Active-set iterations allowed to a friction projection (every FV friction QP: one species,
+#: and each sub-QP of :func:`femgran.fv.interspecies.joint_friction`): this many, or one per
+#: link of the longest chain when that is more. The primal–dual active-set method settles in
+#: finitely many iterations on these tridiagonal M-matrices, but more of them on longer chains: at
 #: 0.25 cm (dry a = 2 column, donor rule, the 161-link vertical chains) a step of t = 0.065 s
 #: needed 59, and 50 stopped the run (KKT error 2e-6, even at Δt/64).
 FRICTION_ITERATIONS = 50

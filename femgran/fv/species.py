@@ -77,6 +77,7 @@ from femgran.fv.solver import (
     _outflow_courant,
     _where,
     check_supported,
+    friction_iterations,
 )
 from femgran.initial import effective_species, initial_fractions
 from femgran.scene import Scene
@@ -627,7 +628,8 @@ class FVMixture(FVSolver):
             changes, res = joint_friction(
                 links, minv, list(range(n)), vel, bounds, pairs, x0=lam,
                 cache=self._fric_cache.setdefault(comp, {}),
-                grad_tol=FRICTION_TOL * self.num.tol_velocity)
+                grad_tol=FRICTION_TOL * self.num.tol_velocity,
+                max_iterations=friction_iterations(self.grid))
             if not res.converged:
                 raise SubSolveFailed(
                     f"friction projection of the species did not converge (KKT error"

@@ -338,7 +338,7 @@ class MixtureFluid(FluidPhase):
         responses added back), the impulses and the QP iterations.
         """
         from femgran.fv.interspecies import joint_friction, pair_bounds
-        from femgran.fv.solver import FRICTION_TOL, SubSolveFailed
+        from femgran.fv.solver import FRICTION_TOL, SubSolveFailed, friction_iterations
 
         gr = s.grid
         n = len(s.species)
@@ -368,7 +368,8 @@ class MixtureFluid(FluidPhase):
             changes, res = joint_friction(
                 links, f.minv, list(range(1, n + 1)), vel[1:], bounds, pairs, x0=lam,
                 cache=self._fric_cache.setdefault(comp, {}),
-                grad_tol=FRICTION_TOL * s.num.tol_velocity)
+                grad_tol=FRICTION_TOL * s.num.tol_velocity,
+                max_iterations=friction_iterations(gr))
             if not res.converged:
                 raise SubSolveFailed(
                     f"friction projection of the species did not converge (KKT error"
